@@ -1,0 +1,67 @@
+# mbesreg: set-up, tests and the benchmark in three commands.
+#   make install    create $(VENV), system packages, the project (editable, with dev extras)
+#   make test       install if needed, then the whole test suite
+#   make benchmark  install if needed, then the default benchmark (snakemake --cores 2)
+#   make bench      install if needed, then the performance benchmarks under benchmarks/
+#   make lint       ruff, snakefmt --check and snakemake --lint
+
+VENV ?= .venv
+PYTHON ?= $(shell command -v python3.11 || command -v python3)
+CORES ?= 2
+SYSTEM_PACKAGES := libusb-1.0-0 libgl1 libgomp1
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.mbesreg-installed
+
+.PHONY: install system-packages test benchmark bench lint format clean
+
+install: $(STAMP)
+
+# Rebuilt only when the project's pins or this file change: a second `make install` is instant.
+$(STAMP): pyproject.toml Makefile
+	@$(MAKE) --no-print-directory system-packages
+	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet torch==2.13.0
+	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	$(BIN)/python -c "import open3d, torch, zarr, small_gicp, mbesreg; print('mbesreg', mbesreg.__version__, '| torch', torch.__version__, '| open3d', open3d.__version__)"
+	@touch $@
+
+# Installs only what is missing: apt-get as root, sudo otherwise; says what to install when neither works.
+system-packages:
+	@missing=""; \
+	for p in $(SYSTEM_PACKAGES); do \
+	  dpkg-query -W -f='$${Status}' $$p 2>/dev/null | grep -q "install ok installed" || missing="$$missing $$p"; \
+	done; \
+	if [ -z "$$missing" ]; then exit 0; fi; \
+	echo "installing system packages:$$missing"; \
+	if [ "$$(id -u)" = 0 ]; then SUDO=""; elif command -v sudo >/dev/null 2>&1; then SUDO="sudo"; \
+	else echo "error: missing system packages:$$missing (run as root: apt-get install$$missing)" >&2; exit 1; fi; \
+	if ! command -v apt-get >/dev/null 2>&1; then \
+	  echo "error: missing system packages:$$missing and no apt-get here; install them with your package manager" >&2; exit 1; fi; \
+	export DEBIAN_FRONTEND=noninteractive; \
+	$$SUDO apt-get install -y -q --no-install-recommends $$missing >/dev/null 2>&1 \
+	  || { $$SUDO apt-get update -q >/dev/null && $$SUDO apt-get install -y -q --no-install-recommends $$missing; } \
+	  || { echo "error: could not install system packages:$$missing" >&2; exit 1; }
+
+test: install
+	$(BIN)/python -m pytest
+
+benchmark: install
+	$(BIN)/snakemake --cores $(CORES)
+
+bench: install
+	$(BIN)/python benchmarks/run_all.py
+
+lint: install
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+	$(BIN)/snakefmt --check .
+	$(BIN)/snakemake --lint --cores 1
+
+format: install
+	$(BIN)/ruff check --fix .
+	$(BIN)/ruff format .
+	$(BIN)/snakefmt .
+
+clean:
+	rm -rf results logs .snakemake report.html

@@ -1,0 +1,37 @@
+# The default pipeline at a size that runs end to end in under 3 minutes on 2 cores:
+# the tests and CI use it. Same stages, same protocol numbers for pairs and metrics; fewer
+# pings and fewer iterations for the slowest methods (marked below). Keys not given here
+# take the schema's defaults, which are the protocol's numbers.
+#   snakemake --cores 2 --configfile config/tiny.yaml
+survey:
+  name: tiny-sim
+  source: simulator
+
+simulator:
+  seed: 0
+  blocks:
+    # 200 pings -> 6 submaps -> 20 test pairs over the five levels
+    test: {n_pings: 200, origin_m: [0.0, 0.0], heading_deg: 90.0, line_length_m: 600.0}
+    train: {n_pings: 0}
+    val: {n_pings: 0}
+
+benchmark:
+  splits: [test]
+  shard_size: 10
+  pair_timeout_s: 120
+
+figures:
+  example_pair: {split: test, overlap: 0.6, index: 1}
+  tsne_points: 400
+
+methods:
+  "null": {adapter: "null"}
+  gt: {adapter: gt}
+  # 100 iterations instead of the authors' 2000 (Open3D's ICP/GICP on noisy bathymetry
+  # rarely meets its relative-change test, so it runs them all): speed only
+  icp_p2p: {adapter: icp, params: {estimation: point_to_point, max_iterations: 100}}
+  icp_p2plane: {adapter: icp, params: {estimation: point_to_plane, max_iterations: 100}}
+  gicp: {adapter: gicp, params: {max_iterations: 100}}
+  gicp_small: {adapter: gicp_small}
+  # 5,000 RANSAC iterations instead of 50,000: speed only
+  fpfh: {adapter: fpfh, params: {ransac_iterations: 5000}}

@@ -1,0 +1,56 @@
+"""The worker process of :mod:`mbesreg.predict`: ``python -m mbesreg._worker FD``.
+
+It talks to its parent over a socket (file descriptor ``FD``, a
+``multiprocessing.connection.Connection``): first a setup message (adapter, params, threads,
+model path, device), answered ``("ready", None)`` or ``("fatal", message)``; then one task
+per pair, answered ``("ok", (MethodResult, runtime_s))`` or ``("error", (message, tb))``.
+A separate interpreter (not ``multiprocessing``'s spawn) so that it never re-imports the
+caller's ``__main__`` (a Snakemake script) and its thread settings apply before Open3D or
+torch are imported.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+import traceback
+from multiprocessing.connection import Connection
+
+
+def serve(conn: Connection) -> None:
+    from .methods import ADAPTERS, get_adapter
+    from .methods.base import MethodContext
+
+    adapter, params, threads, model_path, device = conn.recv()
+    try:
+        mod = get_adapter(adapter)
+        model = None
+        if ADAPTERS[adapter].learned:
+            import torch
+
+            torch.set_num_threads(threads)
+            model = mod.load_model(model_path, params, device)
+        conn.send(("ready", None))
+    except Exception as e:  # report the load failure once, then stop
+        conn.send(("fatal", f"{type(e).__name__}: {e}"))
+        return
+    while True:
+        try:
+            task = conn.recv()
+        except EOFError:
+            return
+        if task is None:
+            return
+        src, ref, T_gt, seed, pair_id = task
+        ctx = MethodContext(T_ref_src_gt=T_gt, model=model, seed=seed, pair_id=pair_id)
+        try:
+            t0 = time.perf_counter()
+            res = mod.register(src, ref, params, threads=threads, context=ctx)
+            dt = time.perf_counter() - t0
+            conn.send(("ok", (res, dt)))
+        except Exception as e:
+            conn.send(("error", (f"{type(e).__name__}: {e}", traceback.format_exc(limit=3))))
+
+
+if __name__ == "__main__":
+    serve(Connection(int(sys.argv[1])))

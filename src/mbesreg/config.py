@@ -1,0 +1,202 @@
+"""Loading and checking the benchmark configuration.
+
+The JSON schema ``workflow/schemas/config.schema.yaml`` defines every key, its type, range
+and default (``additionalProperties: false`` everywhere, so a misspelt key fails). The
+workflow validates with Snakemake's ``validate`` (which fills the defaults); this module
+adds what a schema cannot say: method parameters against each adapter's ``DEFAULTS``,
+cross references between keys, and the sizes the pipeline needs. Every error names the
+key and the problem.
+"""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+import yaml
+
+from .methods import ADAPTERS, resolve_params
+
+__all__ = [
+    "SCHEMA_PATH",
+    "ConfigError",
+    "check_config",
+    "evaluation_splits",
+    "learned_methods",
+    "load_config",
+    "method_params",
+    "pair_splits",
+    "validate_schema",
+]
+
+SCHEMA_PATH = Path(__file__).resolve().parents[2] / "workflow" / "schemas" / "config.schema.yaml"
+
+
+class ConfigError(ValueError):
+    """A configuration problem; the message names the key."""
+
+
+def _schema() -> dict:
+    if not SCHEMA_PATH.is_file():  # pragma: no cover - installed without the workflow
+        raise FileNotFoundError(f"{SCHEMA_PATH}: the config schema is missing")
+    return yaml.safe_load(SCHEMA_PATH.read_text())
+
+
+def validate_schema(config: dict) -> dict:
+    """Validate against the schema and fill defaults (as Snakemake's ``validate`` does)."""
+    import jsonschema
+
+    schema = _schema()
+    config = copy.deepcopy(config)
+    validator_cls = jsonschema.Draft202012Validator
+
+    def set_defaults(validator, properties, instance, schema):
+        if isinstance(instance, dict):
+            for prop, sub in properties.items():
+                if "default" in sub and prop not in instance:
+                    instance[prop] = copy.deepcopy(sub["default"])
+        yield from validator_cls.VALIDATORS["properties"](validator, properties, instance, schema)
+
+    filling = jsonschema.validators.extend(validator_cls, {"properties": set_defaults})
+    errors = sorted(filling(schema).iter_errors(config), key=lambda e: list(e.absolute_path))
+    if errors:
+        e = errors[0]
+        where = ".".join(str(p) for p in e.absolute_path) or "(top level)"
+        raise ConfigError(f"config key {where}: {e.message}")
+    return config
+
+
+def method_params(config: dict, method: str) -> dict:
+    """The resolved parameters of one configured method (adapter defaults + overrides)."""
+    spec = config["methods"][method]
+    return resolve_params(spec["adapter"], spec.get("params"))
+
+
+def learned_methods(config: dict) -> list[str]:
+    """Configured methods whose adapter is a learned one."""
+    return [m for m, s in config.get("methods", {}).items() if ADAPTERS[s["adapter"]].learned]
+
+
+def evaluation_splits(config: dict) -> list[str]:
+    return list(config["benchmark"]["splits"])
+
+
+def pair_splits(config: dict) -> dict[str, list[float]]:
+    """Split -> overlap levels whose pairs the workflow needs (evaluation and training)."""
+    out: dict[str, set] = {}
+    for s in evaluation_splits(config):
+        out.setdefault(s, set()).update(config["pairs"]["overlaps"])
+    trained = [m for m in learned_methods(config) if not config["methods"][m].get("weights")]
+    if trained:
+        out.setdefault("train", set()).update(config["training"]["overlaps"])
+        out.setdefault("val", set()).update(config["training"]["validation_overlaps"])
+    return {s: sorted(v) for s, v in out.items()}
+
+
+def _check_type(method: str, key: str, value, default) -> None:
+    if default is None or value is None:
+        return
+    if isinstance(default, bool):
+        ok = isinstance(value, bool)
+    elif isinstance(default, int):
+        ok = isinstance(value, int) and not isinstance(value, bool)
+    elif isinstance(default, float):
+        ok = isinstance(value, int | float) and not isinstance(value, bool)
+    elif isinstance(default, str):
+        ok = isinstance(value, str)
+    elif isinstance(default, list | tuple):
+        ok = isinstance(value, list | tuple)
+    else:
+        ok = True
+    if not ok:
+        raise ConfigError(
+            f"config key methods.{method}.params.{key}: expected {type(default).__name__}, "
+            f"got {value!r}"
+        )
+
+
+def check_config(config: dict) -> dict:
+    """Checks beyond the schema; returns the config. Raises :class:`ConfigError`."""
+    methods = config.get("methods", {})
+    if not methods:
+        raise ConfigError("config key methods: no method configured")
+    for name, spec in methods.items():
+        adapter = spec["adapter"]
+        try:
+            resolved = resolve_params(adapter, spec.get("params"))
+        except ValueError as e:
+            raise ConfigError(f"config key methods.{name}.params: {e}") from e
+        defaults = resolve_params(adapter, {})
+        for k, v in (spec.get("params") or {}).items():
+            _check_type(name, k, v, defaults[k])
+        del resolved
+        info = ADAPTERS[adapter]
+        if not info.learned:
+            for key in ("weights", "features_from"):
+                if spec.get(key):
+                    raise ConfigError(
+                        f"config key methods.{name}.{key}: only learned methods take it"
+                    )
+            if spec.get("train"):
+                raise ConfigError(f"config key methods.{name}.train: {adapter} is not trained")
+        if spec.get("weights") and not Path(spec["weights"]).exists():
+            raise ConfigError(f"config key methods.{name}.weights: {spec['weights']} not found")
+        if adapter == "dgr":
+            src = spec.get("features_from")
+            if not src or src not in methods or methods[src]["adapter"] != "fcgf":
+                raise ConfigError(
+                    f"config key methods.{name}.features_from: must name a configured fcgf "
+                    f"method (got {src!r})"
+                )
+    survey = config["survey"]
+    if survey["source"] == "simulator":
+        blocks = config["simulator"].get("blocks") or {}
+        if not any(b.get("n_pings", 0) > 0 for b in blocks.values()):
+            raise ConfigError("config key simulator.blocks: no block has pings")
+        need = set(pair_splits(config))
+        missing = sorted(s for s in need if blocks.get(s, {}).get("n_pings", 0) <= 0)
+        if missing:
+            raise ConfigError(
+                f"config key simulator.blocks: the benchmark needs split(s) "
+                f"{', '.join(missing)}, which the simulator does not survey"
+            )
+        ppm = config["submaps"]["pings_per_submap"]
+        k_max = max(round(5 * (1 - r)) for r in config["pairs"]["overlaps"])
+        for s in need:
+            n = blocks[s]["n_pings"]
+            from .submaps import n_submaps_for
+
+            n_sub = n_submaps_for(n, ppm, config["submaps"]["ping_step"])
+            if n_sub <= k_max:
+                raise ConfigError(
+                    f"config key simulator.blocks.{s}.n_pings: {n} pings give {n_sub} "
+                    f"submaps; the overlap levels need at least {k_max + 1}"
+                )
+    else:
+        if not survey.get("files"):
+            raise ConfigError("config key survey.files: source 'files' needs raw files")
+        if not survey.get("splits"):
+            raise ConfigError("config key survey.splits: say which files form which split")
+    return config
+
+
+def load_config(path: str | Path, overrides: dict | None = None) -> dict:
+    """Read a YAML config, validate it (filling defaults) and check it."""
+    path = Path(path)
+    try:
+        raw = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{path}: not valid YAML ({e})") from e
+    if overrides:
+        raw = _merge(raw, overrides)
+    try:
+        return check_config(validate_schema(raw))
+    except ConfigError as e:
+        raise ConfigError(f"{path}: {e}") from e
+
+
+def _merge(a: dict, b: dict) -> dict:
+    out = copy.deepcopy(a)
+    for k, v in b.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out

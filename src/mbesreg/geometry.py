@@ -1,0 +1,71 @@
+"""Rigid-transform helpers with frame-explicit names.
+
+Conventions (protocol section 0): a transform ``T_ref_src`` is a 4x4 float64 matrix that maps
+points of the source frame into the reference frame, ``p_ref = R p_src + t``. Points are
+arrays of shape (N, 3). Angles carry their unit in the name (``_deg``, ``_rad``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = [
+    "apply_transform",
+    "as_matrix16",
+    "from_matrix16",
+    "invert_transform",
+    "make_transform",
+    "rot_z",
+    "rotation_angle_deg",
+]
+
+
+def make_transform(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """4x4 float64 transform from a 3x3 rotation ``R`` and a translation ``t`` (metres)."""
+    T = np.eye(4)
+    T[:3, :3] = np.asarray(R, dtype=np.float64)
+    T[:3, 3] = np.asarray(t, dtype=np.float64).reshape(3)
+    return T
+
+
+def invert_transform(T_a_b: np.ndarray) -> np.ndarray:
+    """Inverse of a rigid transform: ``T_b_a`` from ``T_a_b`` (no general matrix inverse)."""
+    T_a_b = np.asarray(T_a_b, dtype=np.float64)
+    R = T_a_b[:3, :3]
+    t = T_a_b[:3, 3]
+    return make_transform(R.T, -R.T @ t)
+
+
+def apply_transform(T_dst_src: np.ndarray, points_src: np.ndarray) -> np.ndarray:
+    """Map (N, 3) points from the ``src`` frame into the ``dst`` frame, in float64."""
+    T = np.asarray(T_dst_src, dtype=np.float64)
+    p = np.asarray(points_src, dtype=np.float64)
+    return p @ T[:3, :3].T + T[:3, 3]
+
+
+def rot_z(angle_rad: float) -> np.ndarray:
+    """3x3 rotation about +z by ``angle_rad`` (counter-clockwise seen from above)."""
+    c, s = np.cos(angle_rad), np.sin(angle_rad)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def rotation_angle_deg(R: np.ndarray) -> float:
+    """Geodesic angle of a 3x3 rotation in degrees (arccos of (trace - 1) / 2, clipped)."""
+    c = (np.trace(np.asarray(R, dtype=np.float64)) - 1.0) / 2.0
+    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+
+
+def as_matrix16(T: np.ndarray) -> np.ndarray:
+    """A 4x4 transform as 16 float64 values, row-major (the parquet column layout)."""
+    T = np.asarray(T, dtype=np.float64)
+    if T.shape != (4, 4):
+        raise ValueError(f"expected a 4x4 transform, got shape {T.shape}")
+    return T.reshape(16).copy()
+
+
+def from_matrix16(values) -> np.ndarray:
+    """Inverse of :func:`as_matrix16`: 16 row-major values (or an (n, 16) array) to 4x4."""
+    a = np.asarray(values, dtype=np.float64)
+    if a.shape[-1] != 16:
+        raise ValueError(f"expected 16 values per transform, got shape {a.shape}")
+    return a.reshape((*a.shape[:-1], 4, 4))

@@ -1,0 +1,90 @@
+"""The adapter interface every registration method implements (protocol section 4).
+
+An adapter is a module under :mod:`mbesreg.methods` with a ``register`` function::
+
+    def register(points_src, points_ref, params, *, threads=1, context=None) -> MethodResult
+
+``points_src`` and ``points_ref`` are (N, 3) float arrays in the pair frame (metres); the
+returned ``T_ref_src_pred`` maps source points onto the reference. Every adapter starts
+from identity and sees only the two clouds, its parameters and the thread count; the
+``context`` carries what a few adapters legitimately need besides (the ground truth for the
+``gt`` baseline only, a trained model for the learned methods).
+
+``success`` is not decided by the adapter: the runner applies the protocol's rule (a
+returned transform equal to identity, by ``numpy.allclose``, is a failure; baselines always
+succeed) and keeps the adapter's own signal in ``status``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+__all__ = ["MethodContext", "MethodResult", "protocol_success"]
+
+
+@dataclass
+class MethodContext:
+    """Extra inputs of an adapter call.
+
+    ``T_ref_src_gt`` is set only for adapters registered with ``needs_gt`` (the ``gt``
+    baseline). ``model`` holds a loaded model object for learned methods (see
+    :mod:`mbesreg.learned`), ``seed`` a per-pair seed for methods that draw random numbers.
+    """
+
+    T_ref_src_gt: np.ndarray | None = None
+    model: Any = None
+    seed: int = 0
+    pair_id: str = ""
+
+
+@dataclass
+class MethodResult:
+    """What an adapter returns for one pair.
+
+    Attributes:
+        T_ref_src_pred: 4x4 float64, maps source points into the reference frame.
+        status: the method's own outcome: ``"ok"``, ``"no_convergence"``,
+            ``"no_correspondences"``, ... (the runner adds ``"error: ..."``, ``"timeout"``).
+        iterations, fitness, inlier_rmse: as the library reports them (None if it does not).
+        corr_src, corr_ref: for feature-based methods, the mutual-nearest-neighbour feature
+            correspondences as int32 index arrays into the two clouds (for IR/FMR).
+        diagnostics: anything else worth keeping (JSON-serialisable values).
+    """
+
+    T_ref_src_pred: np.ndarray
+    status: str = "ok"
+    iterations: int | None = None
+    fitness: float | None = None
+    inlier_rmse: float | None = None
+    corr_src: np.ndarray | None = None
+    corr_ref: np.ndarray | None = None
+    diagnostics: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        T = np.asarray(self.T_ref_src_pred, dtype=np.float64)
+        if T.shape != (4, 4):
+            raise ValueError(f"T_ref_src_pred must be 4x4, got {T.shape}")
+        self.T_ref_src_pred = T
+        if (self.corr_src is None) != (self.corr_ref is None):
+            raise ValueError("corr_src and corr_ref come together")
+        if self.corr_src is not None:
+            self.corr_src = np.asarray(self.corr_src, dtype=np.int32).reshape(-1)
+            self.corr_ref = np.asarray(self.corr_ref, dtype=np.int32).reshape(-1)
+            if self.corr_src.shape != self.corr_ref.shape:
+                raise ValueError("corr_src and corr_ref must have the same length")
+
+
+def protocol_success(T_ref_src_pred: np.ndarray, *, baseline: bool = False) -> bool:
+    """The paper's success rule: a returned transform other than identity (``allclose``).
+
+    Open3D returns the initial identity when it finds nothing, so the authors counted
+    identity as a failure. Baselines (``null``, ``gt``) always succeed by definition: their
+    metrics are computed over all pairs, as in the authors' ``null``/``gt`` evaluation.
+    """
+    if baseline:
+        return True
+    T = np.asarray(T_ref_src_pred, dtype=np.float64)
+    return bool(np.all(np.isfinite(T))) and not np.allclose(T, np.eye(4))

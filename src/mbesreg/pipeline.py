@@ -1,0 +1,92 @@
+"""Stage functions the workflow's scripts call (each one reads and writes files).
+
+Every function writes its outputs atomically (temporary name, rename when complete), so a
+failed job leaves nothing half-written behind.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ._atomic import atomic_file
+from .cube import write_cube
+from .io import detect_format, get_reader
+from .metrics import evaluate_predictions
+from .pairs import open_pairs
+from .survey_files import resolve_files
+
+__all__ = ["build_cube", "collect_method_metrics", "compute_metrics"]
+
+log = logging.getLogger(__name__)
+
+
+def build_cube(survey: dict, raw_dir: str | Path | None, output: str | Path):
+    """Read the survey's raw files (simulator output or the user's files) into the cube."""
+    sf = resolve_files(survey, raw_dir)
+    fmt = "xyz" if survey["source"] == "simulator" else survey.get("format", "auto")
+    if fmt == "auto":
+        kinds = {detect_format(f) for f in sf.files}
+        if len(kinds) != 1:
+            raise ValueError(f"survey.files mix formats ({', '.join(sorted(kinds))})")
+        fmt = kinds.pop()
+    options = {}
+    epsg = survey.get("epsg") or sf.epsg
+    n_beams = survey.get("n_beams") or sf.n_beams
+    if fmt in ("xyz", "npy"):
+        options["epsg"] = epsg
+    if fmt == "xyz":
+        options["n_beams"] = n_beams or 400
+        options["sonar"] = survey.get("sonar") or sf.sonar or "unknown"
+    reader = get_reader(fmt, **options)
+    log.info("cube of %d %s file(s) -> %s", len(sf.files), fmt, output)
+    return write_cube(
+        output,
+        sf.files,
+        reader,
+        survey=survey["name"],
+        split_of_file=lambda f: sf.split_of[str(f)],
+        n_beams=n_beams,
+        epsg=epsg,
+        sonar=survey.get("sonar") or sf.sonar,
+        extra_attrs={"survey_source": survey["source"], "reader": fmt},
+    )
+
+
+def compute_metrics(
+    pairs_path, clouds_path, predictions_path, out_path, *, resolution_m: float = 2.0
+) -> pd.DataFrame:
+    """Per-pair metrics of one prediction file (protocol section 5)."""
+    data = open_pairs(pairs_path, clouds_path)
+    preds = pd.read_parquet(predictions_path)
+    df = evaluate_predictions(
+        data.table, data.src[...], data.ref[...], preds, resolution=resolution_m, progress=True
+    )
+    with atomic_file(out_path) as tmp:
+        df.to_parquet(tmp, index=False)
+    return df
+
+
+def collect_method_metrics(method: str, entries: list[dict], out_path) -> pd.DataFrame:
+    """One method's per-pair metrics of every (split, level), with the runtimes joined.
+
+    ``entries``: dicts with ``split``, ``overlap``, ``metrics`` and ``predictions`` paths.
+    """
+    frames = []
+    for e in entries:
+        m = pd.read_parquet(e["metrics"])
+        p = pd.read_parquet(e["predictions"], columns=["pair_id", "status", "runtime_s"])
+        m = m.merge(p, on="pair_id", how="left", validate="one_to_one")
+        m.insert(0, "overlap", float(e["overlap"]))
+        m.insert(0, "split", e["split"])
+        m.insert(0, "method", method)
+        frames.append(m)
+    df = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
+    if len(df):
+        df["effective_overlap"] = np.round(0.5 * df["overlap"], 2)
+    with atomic_file(out_path) as tmp:
+        df.to_parquet(tmp, index=False)
+    return df

@@ -1,0 +1,290 @@
+"""Run one method over a shard of pairs, one pair at a time, isolated in a worker process.
+
+Each pair runs in a long-lived worker process (spawned once per shard, with its OpenMP /
+torch thread count set before any library is imported). An exception in a pair becomes
+that pair's failed row (status ``error: <message>``); a pair that runs past
+``pair_timeout_s`` has its worker killed and is recorded as ``timeout`` (Open3D calls
+cannot be interrupted in-process); a worker that crashes (a segfault in a library) gives
+``error: worker died ...``. A fresh worker then takes the next pair, so the shard always
+finishes.
+
+Output columns (a contract, see :data:`PREDICTION_COLUMNS`): ``pair_id``,
+``T_ref_src_pred`` (16 float64, row-major), ``success`` (the protocol's rule), ``status``
+(the method's own signal), ``runtime_s`` (the registration call only), ``iterations``,
+``fitness``, ``inlier_rmse``, ``corr_src``/``corr_ref`` (int32 lists for feature methods,
+else null), ``n_correspondences``, ``diagnostics`` (JSON), ``method``, ``adapter``,
+``threads``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+import zlib
+from multiprocessing.connection import Connection
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+from tqdm.auto import tqdm
+
+from ._atomic import atomic_file
+from .methods import ADAPTERS, protocol_success, resolve_params
+from .pairs import open_pairs
+
+__all__ = ["PREDICTION_COLUMNS", "PREDICTION_SCHEMA", "gather_predictions", "run_shard"]
+
+PREDICTION_SCHEMA = pa.schema(
+    [
+        ("pair_id", pa.string()),
+        ("T_ref_src_pred", pa.list_(pa.float64(), 16)),
+        ("success", pa.bool_()),
+        ("status", pa.string()),
+        ("runtime_s", pa.float64()),
+        ("iterations", pa.int64()),
+        ("fitness", pa.float64()),
+        ("inlier_rmse", pa.float64()),
+        ("corr_src", pa.list_(pa.int32())),
+        ("corr_ref", pa.list_(pa.int32())),
+        ("n_correspondences", pa.int64()),
+        ("diagnostics", pa.string()),
+        ("method", pa.string()),
+        ("adapter", pa.string()),
+        ("threads", pa.int64()),
+    ]
+)
+PREDICTION_COLUMNS = tuple(PREDICTION_SCHEMA.names)
+
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def pair_seed(pair_id: str, method: str) -> int:
+    """A stable per-(pair, method) seed for methods that draw random numbers."""
+    return zlib.crc32(f"{method}:{pair_id}".encode())
+
+
+class _Worker:
+    """A worker interpreter (see :mod:`mbesreg._worker`) and its connection."""
+
+    def __init__(self, adapter, params, threads, model_path, device, timeout_s):
+        parent_sock, child_sock = socket.socketpair()
+        env = dict(os.environ)
+        for k in _THREAD_VARS:
+            env[k] = str(threads)
+        src_dir = str(Path(__file__).resolve().parents[1])
+        env["PYTHONPATH"] = os.pathsep.join(
+            [src_dir, *([env["PYTHONPATH"]] if env.get("PYTHONPATH") else [])]
+        )
+        fd = child_sock.fileno()
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "mbesreg._worker", str(fd)],
+            pass_fds=[fd],
+            env=env,
+            stdin=subprocess.DEVNULL,
+        )
+        child_sock.close()
+        self.parent = Connection(parent_sock.detach())
+        self.parent.send(
+            (adapter, params, threads, str(model_path) if model_path else None, device)
+        )
+        # importing Open3D / torch and loading a model take a while: allow a generous start
+        if not self.parent.poll(max(120.0, timeout_s)):
+            self.kill()
+            raise RuntimeError(f"the {adapter} worker did not start")
+        try:
+            kind, msg = self.parent.recv()
+        except EOFError as e:
+            code = self.proc.wait(10)
+            raise RuntimeError(f"the {adapter} worker died at start (exit code {code})") from e
+        if kind == "fatal":
+            self.kill()
+            raise RuntimeError(f"cannot start method adapter {adapter!r}: {msg}")
+
+    @property
+    def exitcode(self):
+        return self.proc.poll()
+
+    def kill(self):
+        if self.proc.poll() is None:
+            self.proc.kill()
+        self.proc.wait(10)
+        self.parent.close()
+
+    def stop(self):
+        try:
+            self.parent.send(None)
+        except (BrokenPipeError, OSError):
+            pass
+        try:
+            self.proc.wait(10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait(5)
+        self.parent.close()
+
+
+def _row(pair_id, method, adapter, threads, T, status, runtime, res=None, baseline=False):
+    row = {
+        "pair_id": pair_id,
+        "T_ref_src_pred": np.asarray(T, dtype=np.float64).reshape(16).tolist(),
+        "success": False,
+        "status": status,
+        "runtime_s": float(runtime) if runtime is not None else float("nan"),
+        "iterations": None,
+        "fitness": None,
+        "inlier_rmse": None,
+        "corr_src": None,
+        "corr_ref": None,
+        "n_correspondences": None,
+        "diagnostics": "{}",
+        "method": method,
+        "adapter": adapter,
+        "threads": int(threads),
+    }
+    if res is not None:
+        row["success"] = protocol_success(res.T_ref_src_pred, baseline=baseline)
+        row["iterations"] = res.iterations
+        row["fitness"] = res.fitness
+        row["inlier_rmse"] = res.inlier_rmse
+        if res.corr_src is not None:
+            row["corr_src"] = res.corr_src.astype(np.int32).tolist()
+            row["corr_ref"] = res.corr_ref.astype(np.int32).tolist()
+            row["n_correspondences"] = int(res.corr_src.size)
+        row["diagnostics"] = json.dumps(res.diagnostics, sort_keys=True, default=float)
+    return row
+
+
+def shard_rows(n_pairs: int, shard: int, shard_size: int) -> range:
+    """Row range of shard ``shard`` (0-based) of ``n_pairs`` pairs."""
+    if shard_size <= 0:
+        raise ValueError("shard_size must be positive")
+    a = shard * shard_size
+    if a >= n_pairs and not (n_pairs == 0 and shard == 0):
+        raise ValueError(f"shard {shard} is past the last pair ({n_pairs} pairs)")
+    return range(a, min(a + shard_size, n_pairs))
+
+
+def run_shard(
+    pairs_path: str | Path,
+    clouds_path: str | Path,
+    out_path: str | Path,
+    *,
+    method: str,
+    adapter: str,
+    params: dict | None,
+    shard: int,
+    shard_size: int,
+    threads: int = 1,
+    pair_timeout_s: float = 300.0,
+    model_path: str | Path | None = None,
+    device: str = "cpu",
+    progress: bool = True,
+) -> pd.DataFrame:
+    """Register every pair of one shard and write its prediction rows (atomically)."""
+    info = ADAPTERS.get(adapter)
+    if info is None:
+        raise ValueError(f"method {method!r}: unknown adapter {adapter!r}")
+    params = resolve_params(adapter, params)
+    data = open_pairs(pairs_path, clouds_path)
+    rows_idx = shard_rows(len(data), shard, shard_size)
+    rows = []
+    worker = None
+    try:
+        for j in tqdm(rows_idx, desc=f"{method} shard {shard}", unit="pair", disable=not progress):
+            pair_id = str(data.table["pair_id"].iloc[j])
+            src = np.asarray(data.src[j])
+            ref = np.asarray(data.ref[j])
+            T_gt = data.T_ref_src_gt(j) if info.needs_gt else None
+            if worker is None:
+                worker = _Worker(adapter, params, threads, model_path, device, pair_timeout_s)
+            worker.parent.send((src, ref, T_gt, pair_seed(pair_id, method), pair_id))
+            t0 = time.perf_counter()
+            if not worker.parent.poll(pair_timeout_s):
+                worker.kill()
+                worker = None
+                rows.append(
+                    _row(
+                        pair_id,
+                        method,
+                        adapter,
+                        threads,
+                        np.eye(4),
+                        "timeout",
+                        time.perf_counter() - t0,
+                    )
+                )
+                continue
+            try:
+                kind, payload = worker.parent.recv()
+            except (EOFError, OSError):
+                code = worker.exitcode
+                worker.kill()
+                worker = None
+                rows.append(
+                    _row(
+                        pair_id,
+                        method,
+                        adapter,
+                        threads,
+                        np.eye(4),
+                        f"error: worker died (exit code {code})",
+                        time.perf_counter() - t0,
+                    )
+                )
+                continue
+            if kind == "ok":
+                res, dt = payload
+                rows.append(
+                    _row(
+                        pair_id,
+                        method,
+                        adapter,
+                        threads,
+                        res.T_ref_src_pred,
+                        res.status,
+                        dt,
+                        res,
+                        baseline=info.baseline,
+                    )
+                )
+            else:
+                msg, _tb = payload
+                rows.append(
+                    _row(
+                        pair_id,
+                        method,
+                        adapter,
+                        threads,
+                        np.eye(4),
+                        f"error: {msg}",
+                        time.perf_counter() - t0,
+                    )
+                )
+    finally:
+        if worker is not None:
+            worker.stop()
+    df = pd.DataFrame(rows, columns=list(PREDICTION_COLUMNS))
+    write_predictions(df, out_path)
+    return df
+
+
+def write_predictions(df: pd.DataFrame, out_path: str | Path) -> None:
+    """Write prediction rows with the fixed schema (atomic)."""
+    table = pa.Table.from_pandas(df, schema=PREDICTION_SCHEMA, preserve_index=False)
+    with atomic_file(out_path) as tmp:
+        pq.write_table(table, tmp)
+
+
+def gather_predictions(shard_paths: list[str | Path], out_path: str | Path) -> pd.DataFrame:
+    """Concatenate shard files (in the given order) into one predictions file."""
+    tables = [pq.read_table(p, schema=PREDICTION_SCHEMA) for p in shard_paths]
+    table = pa.concat_tables(tables) if tables else PREDICTION_SCHEMA.empty_table()
+    with atomic_file(out_path) as tmp:
+        pq.write_table(table, tmp)
+    return table.to_pandas()

@@ -1,0 +1,250 @@
+"""Submaps (protocol section 2): 100 consecutive pings, every 20 pings, voxelised at 1 m.
+
+Outputs of :func:`build_submaps`:
+
+``manifest.parquet``, one row per submap: ``submap_id`` (0.. over the survey), ``split``,
+``index_in_split``, ``ping_start``/``ping_end`` (cube ping indices, end exclusive),
+``n_soundings`` (beams with a sounding), ``n_voxels``, ``origin_x/y/z`` (the float64 mean of
+the raw soundings, the submap's origin), ``min_x .. max_z`` (absolute bounds of the raw
+soundings), ``time_start``/``time_end`` and ``file_start``/``file_end`` (source file names).
+
+``submaps.zarr``: ``points`` (N, 3) float32, the voxel means of every submap relative to
+its origin, concatenated; ``offsets`` (n_submaps + 1,) int64 so submap ``k`` is
+``points[offsets[k]:offsets[k + 1]]``; ``origin`` (n_submaps, 3) float64; ``n_soundings``
+(n_submaps,) int64. Local float32 coordinates within ~300 m keep ~0.03 mm precision; the
+float64 origin keeps the absolute position exactly.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import zarr
+from tqdm.auto import tqdm
+
+from ._atomic import atomic_dir, atomic_file
+from .cube import SPLIT_NAMES, open_cube
+
+__all__ = [
+    "SubmapStore",
+    "build_submaps",
+    "n_submaps_for",
+    "open_submaps",
+    "submap_starts",
+    "voxel_downsample",
+]
+
+_ZSTD = zarr.codecs.ZstdCodec(level=3)
+
+
+def n_submaps_for(n_pings: int, pings_per_submap: int = 100, ping_step: int = 20) -> int:
+    """Submap count of a split of ``n_pings``: ``ceil((n_pings - 99) / 20)`` by default."""
+    if n_pings < pings_per_submap:
+        return 0
+    return math.ceil((n_pings - pings_per_submap + 1) / ping_step)
+
+
+def submap_starts(n_pings: int, pings_per_submap: int = 100, ping_step: int = 20) -> np.ndarray:
+    """Start pings ``0, 20, 40, ...`` while ``start + 100 <= n_pings``."""
+    return np.arange(0, max(n_pings - pings_per_submap + 1, 0), ping_step, dtype=np.int64)
+
+
+def voxel_downsample(points: np.ndarray, voxel_size: float) -> np.ndarray:
+    """Open3D's ``voxel_down_sample``: one point per occupied voxel, the mean of its points.
+
+    The grid is anchored at the cloud's own minimum bound minus half a voxel; a point's
+    voxel is ``floor((p - (min - voxel / 2)) / voxel)``. Output is ordered by voxel index
+    (x, then y, then z), which is deterministic (Open3D's order is its hash map's).
+    """
+    p = np.asarray(points, dtype=np.float64)
+    if p.shape[0] == 0:
+        return np.zeros((0, 3))
+    origin = p.min(axis=0) - 0.5 * voxel_size
+    idx = np.floor((p - origin) / voxel_size).astype(np.int64)
+    dims = idx.max(axis=0) + 1
+    key = (idx[:, 0] * dims[1] + idx[:, 1]) * dims[2] + idx[:, 2]
+    uniq, inv = np.unique(key, return_inverse=True)
+    counts = np.bincount(inv, minlength=uniq.size).astype(np.float64)
+    out = np.empty((uniq.size, 3))
+    for k in range(3):
+        out[:, k] = np.bincount(inv, weights=p[:, k], minlength=uniq.size) / counts
+    return out
+
+
+@dataclass
+class SubmapStore:
+    """Read access to ``submaps.zarr`` and its manifest."""
+
+    path: Path
+    manifest: pd.DataFrame
+    group: zarr.Group
+
+    def __post_init__(self):
+        self._offsets = self.group["offsets"][...]
+        self._origin = self.group["origin"][...]
+
+    def __len__(self) -> int:
+        return len(self.manifest)
+
+    def origin(self, submap_id: int) -> np.ndarray:
+        """The submap's float64 origin (mean of its raw soundings), absolute coordinates."""
+        return self._origin[submap_id]
+
+    def local_points(self, submap_id: int) -> np.ndarray:
+        """Voxelised points relative to the origin, (M, 3) float32."""
+        a, b = self._offsets[submap_id], self._offsets[submap_id + 1]
+        return self.group["points"][a:b]
+
+    def points(self, submap_id: int) -> np.ndarray:
+        """Voxelised points in absolute coordinates, (M, 3) float64."""
+        return self.local_points(submap_id).astype(np.float64) + self.origin(submap_id)
+
+    def split_ids(self, split: str) -> np.ndarray:
+        """Submap ids of a split, in ping order."""
+        m = self.manifest
+        return m.loc[m["split"] == split].sort_values("ping_start")["submap_id"].to_numpy()
+
+
+def open_submaps(directory: str | Path) -> SubmapStore:
+    """Open the submaps stage output (the folder holding manifest.parquet and submaps.zarr)."""
+    directory = Path(directory)
+    man = directory / "manifest.parquet"
+    store = directory / "submaps.zarr"
+    if not man.is_file() or not store.exists():
+        raise FileNotFoundError(f"{directory}: no submaps here (manifest.parquet, submaps.zarr)")
+    return SubmapStore(
+        path=directory,
+        manifest=pd.read_parquet(man),
+        group=zarr.open_group(store, mode="r"),
+    )
+
+
+def build_submaps(
+    cube_path: str | Path,
+    manifest_path: str | Path,
+    store_path: str | Path,
+    *,
+    pings_per_submap: int = 100,
+    ping_step: int = 20,
+    voxel_size: float = 1.0,
+    read_pings: int = 2000,
+    progress: bool = True,
+) -> pd.DataFrame:
+    """Cut the cube into submaps per split, voxelise each, and write manifest and store.
+
+    The cube is read in windows of ``read_pings`` pings (memory stays bounded whatever the
+    survey size). Raises ValueError naming the cube when a split is too short for one
+    submap or no split has pings.
+    """
+    cube = open_cube(cube_path)
+    ranges = cube.split_ranges()
+    if not ranges:
+        raise ValueError(f"{cube.path}: no ping belongs to a split (train, val or test)")
+    for name, (a, b) in ranges.items():
+        if b - a < pings_per_submap:
+            raise ValueError(
+                f"{cube.path}: split {name!r} has {b - a} pings, fewer than one submap "
+                f"({pings_per_submap} pings)"
+            )
+    time = cube.array("time")
+    file_index = cube.array("file_index")
+    names = [s["name"] for s in cube.attrs.get("source_files", [])]
+    read_pings = max(read_pings, pings_per_submap)
+    rows = []
+    total = sum(n_submaps_for(b - a, pings_per_submap, ping_step) for a, b in ranges.values())
+    manifest_path = Path(manifest_path)
+    with atomic_dir(store_path) as tmp:
+        g = zarr.open_group(tmp, mode="w", zarr_format=3)
+        pts = g.create_array(
+            "points",
+            shape=(0, 3),
+            dtype="f4",
+            chunks=(1 << 18, 3),
+            compressors=[_ZSTD],
+            dimension_names=["point", "xyz"],
+        )
+        chunks_pts: list[np.ndarray] = []
+        origins: list[np.ndarray] = []
+        counts: list[int] = [0]
+        n_sound: list[int] = []
+        bar = tqdm(total=total, desc="submaps", unit="submap", disable=not progress)
+        sid = 0
+        for name in SPLIT_NAMES:
+            if name not in ranges:
+                continue
+            a, b = ranges[name]
+            starts = a + submap_starts(b - a, pings_per_submap, ping_step)
+            w0, window = None, None
+            for j, s in enumerate(starts):
+                e = s + pings_per_submap
+                if window is None or e > w0 + window.shape[0]:
+                    w0 = int(s)
+                    window = cube.xyz[w0 : min(w0 + read_pings, b)]
+                block = window[s - w0 : e - w0].reshape(-1, 3)
+                raw = block[np.all(np.isfinite(block), axis=1)]
+                if raw.shape[0] == 0:
+                    raise ValueError(f"{cube.path}: pings {s}..{e - 1} hold no sounding")
+                origin = raw.mean(axis=0)
+                vox = voxel_downsample(raw - origin, voxel_size)
+                chunks_pts.append(vox.astype(np.float32))
+                origins.append(origin)
+                counts.append(counts[-1] + vox.shape[0])
+                n_sound.append(int(raw.shape[0]))
+                lo, hi = raw.min(axis=0), raw.max(axis=0)
+                rows.append(
+                    {
+                        "submap_id": sid,
+                        "split": name,
+                        "index_in_split": j,
+                        "ping_start": int(s),
+                        "ping_end": int(e),
+                        "n_soundings": int(raw.shape[0]),
+                        "n_voxels": int(vox.shape[0]),
+                        "origin_x": origin[0],
+                        "origin_y": origin[1],
+                        "origin_z": origin[2],
+                        "min_x": lo[0],
+                        "min_y": lo[1],
+                        "min_z": lo[2],
+                        "max_x": hi[0],
+                        "max_y": hi[1],
+                        "max_z": hi[2],
+                        "time_start": float(time[s]),
+                        "time_end": float(time[e - 1]),
+                        "file_start": names[file_index[s]] if names else "",
+                        "file_end": names[file_index[e - 1]] if names else "",
+                    }
+                )
+                sid += 1
+                bar.update(1)
+                if sum(c.shape[0] for c in chunks_pts) >= (1 << 20):
+                    pts.append(np.concatenate(chunks_pts), axis=0)
+                    chunks_pts = []
+        bar.close()
+        if chunks_pts:
+            pts.append(np.concatenate(chunks_pts), axis=0)
+        g.create_array(
+            "offsets", data=np.asarray(counts, dtype=np.int64), dimension_names=["submap_edge"]
+        )
+        g.create_array(
+            "origin", data=np.asarray(origins, dtype=np.float64), dimension_names=["submap", "xyz"]
+        )
+        g.create_array(
+            "n_soundings", data=np.asarray(n_sound, dtype=np.int64), dimension_names=["submap"]
+        )
+        g.attrs.update(
+            {
+                "pings_per_submap": pings_per_submap,
+                "ping_step": ping_step,
+                "voxel_size_m": voxel_size,
+                "cube_attrs": {k: v for k, v in cube.attrs.items() if k != "source_files"},
+            }
+        )
+        manifest = pd.DataFrame(rows)
+        with atomic_file(manifest_path) as mtmp:
+            manifest.to_parquet(mtmp, index=False)
+    return manifest

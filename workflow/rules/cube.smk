@@ -1,0 +1,16 @@
+rule build_cube:
+    input:
+        unpack(raw_inputs),
+    output:
+        cube=directory("results/{survey}/cube/pings.zarr"),
+    log:
+        "logs/build_cube/{survey}.log",
+    benchmark:
+        "results/{survey}/benchmarks/build_cube.tsv"
+    conda:
+        "../../envs/mbesreg.yaml"
+    params:
+        survey=config["survey"],
+        raw_dir=raw_dir,
+    script:
+        "../scripts/build_cube.py"

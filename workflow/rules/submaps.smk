@@ -1,0 +1,16 @@
+checkpoint submaps:
+    input:
+        cube="results/{survey}/cube/pings.zarr",
+    output:
+        manifest="results/{survey}/submaps/manifest.parquet",
+        store=directory("results/{survey}/submaps/submaps.zarr"),
+    log:
+        "logs/submaps/{survey}.log",
+    benchmark:
+        "results/{survey}/benchmarks/submaps.tsv"
+    conda:
+        "../../envs/mbesreg.yaml"
+    params:
+        submaps=config["submaps"],
+    script:
+        "../scripts/build_submaps.py"
