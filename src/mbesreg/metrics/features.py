@@ -1,0 +1,162 @@
+"""Feature-matching metrics: inlier ratio (IR) and feature match recall (FMR), reference notes 4.5.
+
+A feature-based method's correspondences are the mutual nearest neighbours of its descriptors
+(:func:`mutual_nearest_neighbours`; method adapters call it). They are scored against the
+ground truth only: ``distance = ||T_gt p_src - p_ref||`` (3-D, metres). The transform a method
+predicts plays no part.
+
+* IR at a distance threshold d: fraction of correspondences with ``distance < d`` (strict).
+* FMR at (d, tau): ``IR(d) > tau`` (strict, as in the code; the paper writes >=).
+* The paper's numbers: ``ir = IR(2 m)`` (2 voxel sizes) and ``fmr = IR(2 m) > 0.05``.
+* Sweeps, as the authors log them: IR and FMR (tau = 5 %) at ``IR_DISTANCES_M`` (0 .. 10 m by
+  0.5 m) and FMR at 2 m for ``FMR_RATIOS`` (0 .. 0.20 by 0.01).
+* No correspondences: IR 0 and no match (``fmr`` False) at every threshold.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from mbesreg.geometry import apply_transform
+
+__all__ = [
+    "FMR_DISTANCE_M",
+    "FMR_RATIO",
+    "FMR_RATIOS",
+    "IR_DISTANCES_M",
+    "correspondence_distances",
+    "feature_match_metrics",
+    "feature_sweep_columns",
+    "fmr_distance_column",
+    "fmr_ratio_column",
+    "ir_distance_column",
+    "mutual_nearest_neighbours",
+]
+
+#: Inlier distance threshold of the paper's IR and FMR (metres).
+FMR_DISTANCE_M = 2.0
+#: Inlier-ratio threshold of the paper's FMR.
+FMR_RATIO = 0.05
+#: Distance thresholds of the IR / FMR sweep: 0, 0.5, ..., 10.0 m (21 values, exact in binary).
+IR_DISTANCES_M: tuple[float, ...] = tuple(0.5 * k for k in range(21))
+#: Inlier-ratio thresholds of the FMR sweep at 2 m: 0, 0.01, ..., 0.20 (21 values).
+FMR_RATIOS: tuple[float, ...] = tuple(k / 100 for k in range(21))
+
+
+def ir_distance_column(d: float) -> str:
+    """Column name of the IR at distance ``d`` metres, e.g. ``ir_d0.5``."""
+    return f"ir_d{d:.1f}"
+
+
+def fmr_distance_column(d: float) -> str:
+    """Column name of the FMR (ratio 5 %) at distance ``d`` metres, e.g. ``fmr_d2.0``."""
+    return f"fmr_d{d:.1f}"
+
+
+def fmr_ratio_column(tau: float) -> str:
+    """Column name of the FMR at 2 m for ratio threshold ``tau``, e.g. ``fmr_tau0.05``."""
+    return f"fmr_tau{tau:.2f}"
+
+
+def feature_sweep_columns() -> list[str]:
+    """All sweep column names, in table order: IR by distance, FMR by distance, FMR by ratio."""
+    return (
+        [ir_distance_column(d) for d in IR_DISTANCES_M]
+        + [fmr_distance_column(d) for d in IR_DISTANCES_M]
+        + [fmr_ratio_column(t) for t in FMR_RATIOS]
+    )
+
+
+def mutual_nearest_neighbours(
+    features_src: np.ndarray, features_ref: np.ndarray, *, workers: int = 1
+) -> tuple[np.ndarray, np.ndarray]:
+    """Mutual nearest neighbours in feature space (L2), the methods' correspondences.
+
+    For each reference descriptor i, j is its nearest source descriptor; the pair is kept if i
+    is in turn j's nearest reference descriptor (the authors' rule; no ratio test, no
+    threshold). Ties between equidistant descriptors are broken by scipy's k-d tree.
+
+    Args:
+        features_src: (N, D) source descriptors (row k describes source point k).
+        features_ref: (M, D) reference descriptors.
+        workers: threads for the k-d tree queries (scipy's ``workers``; -1 = all cores). A k-d
+            tree is exact but slow in high dimension: about 2.5 s for 7000 x 7000 random 33-D
+            descriptors on one core (real FPFH, of lower intrinsic dimension, is faster).
+
+    Returns:
+        ``(idx_src, idx_ref)``: int32 index arrays into the two clouds, ordered by ``idx_ref``.
+    """
+    f_src = np.asarray(features_src, dtype=np.float64)
+    f_ref = np.asarray(features_ref, dtype=np.float64)
+    if f_src.ndim != 2 or f_ref.ndim != 2 or f_src.shape[1] != f_ref.shape[1]:
+        raise ValueError(f"features must be (N, D) and (M, D), got {f_src.shape}, {f_ref.shape}")
+    if len(f_src) == 0 or len(f_ref) == 0:
+        empty = np.empty(0, dtype=np.int32)
+        return empty, empty
+    if not (np.isfinite(f_src).all() and np.isfinite(f_ref).all()):
+        raise ValueError("features hold non-finite values")
+    _, j_of_i = cKDTree(f_src).query(f_ref, k=1, workers=workers)
+    _, i_of_j = cKDTree(f_ref).query(f_src, k=1, workers=workers)
+    idx_ref = np.flatnonzero(i_of_j[j_of_i] == np.arange(len(f_ref)))
+    return j_of_i[idx_ref].astype(np.int32), idx_ref.astype(np.int32)
+
+
+def correspondence_distances(
+    points_src: np.ndarray,
+    points_ref: np.ndarray,
+    corr_src: np.ndarray,
+    corr_ref: np.ndarray,
+    T_ref_src_gt: np.ndarray,
+) -> np.ndarray:
+    """3-D distances ``||T_gt p_src[corr_src] - p_ref[corr_ref]||`` in metres."""
+    cs = np.asarray(corr_src, dtype=np.int64).reshape(-1)
+    cr = np.asarray(corr_ref, dtype=np.int64).reshape(-1)
+    if cs.shape != cr.shape:
+        raise ValueError(f"corr_src and corr_ref differ in length: {cs.shape} vs {cr.shape}")
+    src = np.asarray(points_src)
+    ref = np.asarray(points_ref, dtype=np.float64)
+    if len(cs) and (cs.min() < 0 or cs.max() >= len(src) or cr.min() < 0 or cr.max() >= len(ref)):
+        raise IndexError("a correspondence index is out of range")
+    d = apply_transform(T_ref_src_gt, src[cs]) - ref[cr]
+    return np.linalg.norm(d, axis=1)
+
+
+def feature_match_metrics(
+    points_src: np.ndarray,
+    points_ref: np.ndarray,
+    corr_src: np.ndarray,
+    corr_ref: np.ndarray,
+    T_ref_src_gt: np.ndarray,
+) -> dict:
+    """IR, FMR and their sweeps for one pair's feature correspondences.
+
+    Args:
+        points_src, points_ref: (N, 3) and (M, 3) clouds in the pair frame (metres).
+        corr_src, corr_ref: equal-length integer index arrays, correspondence k pairs
+            ``points_src[corr_src[k]]`` with ``points_ref[corr_ref[k]]``.
+        T_ref_src_gt: the ground truth.
+
+    Returns:
+        dict with ``n_corr`` (int), ``ir`` (fraction with distance < 2 m), ``fmr`` (bool,
+        ``ir > 0.05``), and the sweep entries ``ir_d{d:.1f}`` (float), ``fmr_d{d:.1f}`` (bool,
+        ratio 5 %) for d in ``IR_DISTANCES_M`` and ``fmr_tau{tau:.2f}`` (bool, at 2 m) for tau
+        in ``FMR_RATIOS``. No correspondences give IR 0 and False everywhere.
+    """
+    dist = correspondence_distances(points_src, points_ref, corr_src, corr_ref, T_ref_src_gt)
+    n = len(dist)
+    d_thr = np.asarray(IR_DISTANCES_M)
+    if n:
+        # count / n, as numpy's mean of a boolean array gives.
+        ir_at = (dist[None, :] < d_thr[:, None]).sum(axis=1) / n
+    else:
+        ir_at = np.zeros(len(d_thr))
+    ir = float(np.count_nonzero(dist < FMR_DISTANCE_M) / n) if n else 0.0
+    out: dict = {"n_corr": n, "ir": ir, "fmr": bool(ir > FMR_RATIO)}
+    for d, v in zip(IR_DISTANCES_M, ir_at, strict=True):
+        out[ir_distance_column(d)] = float(v)
+    for d, v in zip(IR_DISTANCES_M, ir_at, strict=True):
+        out[fmr_distance_column(d)] = bool(v > FMR_RATIO)
+    for tau in FMR_RATIOS:
+        out[fmr_ratio_column(tau)] = bool(ir > tau)
+    return out

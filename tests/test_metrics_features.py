@@ -1,0 +1,136 @@
+"""Feature correspondences, inlier ratio and feature match recall (reference notes 4.5)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mbesreg.geometry import apply_transform, invert_transform, make_transform, rot_z
+from mbesreg.metrics import (
+    FMR_RATIOS,
+    IR_DISTANCES_M,
+    feature_match_metrics,
+    feature_sweep_columns,
+    mutual_nearest_neighbours,
+)
+
+
+def test_mutual_nearest_neighbours_on_hand_made_features():
+    f_src = np.array([[0.0, 0.0], [10.0, 0.0], [0.0, 10.0]])
+    f_ref = np.array(
+        [
+            [0.1, 0.0],  # <-> src 0
+            [9.0, 0.0],  # <-> src 1
+            [5.0, 5.1],  # nearest src 2 (7.0 vs 7.14 to src 1); src 2's nearest ref is this one
+            [0.2, 0.0],  # nearest src 0, but src 0's nearest ref is ref 0: dropped
+        ]
+    )
+    idx_src, idx_ref = mutual_nearest_neighbours(f_src, f_ref)
+    assert idx_src.dtype == np.int32
+    assert idx_ref.dtype == np.int32
+    np.testing.assert_array_equal(idx_src, [0, 1, 2])
+    np.testing.assert_array_equal(idx_ref, [0, 1, 2])
+
+
+def test_mutual_nearest_neighbours_of_a_permutation():
+    rng = np.random.default_rng(0)
+    f_ref = rng.normal(size=(300, 33))
+    perm = rng.permutation(300)
+    f_src = f_ref[perm] + rng.normal(0, 1e-3, (300, 33))
+    idx_src, idx_ref = mutual_nearest_neighbours(f_src, f_ref)
+    assert len(idx_ref) == 300
+    np.testing.assert_array_equal(perm[idx_src], idx_ref)
+
+
+def test_mutual_nearest_neighbours_edge_cases():
+    idx_src, idx_ref = mutual_nearest_neighbours(np.empty((0, 4)), np.ones((3, 4)))
+    assert len(idx_src) == 0
+    assert idx_ref.dtype == np.int32
+    with pytest.raises(ValueError, match="features"):
+        mutual_nearest_neighbours(np.ones((3, 4)), np.ones((3, 5)))
+
+
+def _pair_with_distances(distances):
+    """Source points whose correspondences lie at the given distances under the ground truth."""
+    T_gt = make_transform(rot_z(np.radians(8.0)), [1.0, -2.0, 0.5])
+    n = len(distances)
+    ref = np.c_[np.arange(n) * 50.0, np.zeros(n), np.full(n, -30.0)]
+    # Offsets along z, which the ground-truth mapping of src must reproduce exactly enough.
+    src_in_ref = ref + np.c_[np.zeros(n), np.zeros(n), np.asarray(distances, dtype=float)]
+    src = apply_transform(invert_transform(T_gt), src_in_ref)
+    return src, ref, T_gt
+
+
+def test_inlier_ratio_and_fmr_on_hand_made_correspondences():
+    dist = [0.2, 1.0, 1.9, 2.0 + 1e-6, 2.6, 5.1, 9.9, 12.0]
+    src, ref, T_gt = _pair_with_distances(dist)
+    corr = np.arange(len(dist), dtype=np.int32)
+    out = feature_match_metrics(src, ref, corr, corr, T_gt)
+    assert out["n_corr"] == 8
+    assert out["ir"] == pytest.approx(3 / 8)
+    assert out["fmr"] is True
+    assert out["ir_d0.0"] == 0.0
+    assert out["ir_d0.5"] == pytest.approx(1 / 8)
+    assert out["ir_d2.0"] == pytest.approx(3 / 8)
+    assert out["ir_d2.5"] == pytest.approx(4 / 8)  # 2.000001 counts, 2.6 does not
+    assert out["ir_d10.0"] == pytest.approx(7 / 8)
+    assert out["fmr_d0.0"] is False
+    assert out["fmr_d0.5"] is True  # 1/8 > 5 %
+    assert out["fmr_tau0.20"] is True
+    assert out["fmr_tau0.00"] is True
+
+
+def test_correspondence_order_matters():
+    dist = [0.5, 3.0]
+    src, ref, T_gt = _pair_with_distances(dist)
+    # Swapping the pairing makes both correspondences 50 m wrong.
+    out = feature_match_metrics(src, ref, [0, 1], [1, 0], T_gt)
+    assert out["ir"] == 0.0
+    assert out["ir_d10.0"] == 0.0
+
+
+def test_fmr_ratio_threshold_is_strict():
+    # 1 inlier of 20: IR = 0.05 exactly, which is not > 0.05.
+    dist = [0.1] + [8.0] * 19
+    src, ref, T_gt = _pair_with_distances(dist)
+    corr = np.arange(20)
+    out = feature_match_metrics(src, ref, corr, corr, T_gt)
+    assert out["ir"] == 0.05
+    assert out["fmr"] is False
+    assert out["fmr_tau0.04"] is True
+    assert out["fmr_tau0.05"] is False
+    assert out["fmr_d2.0"] is False
+    assert out["fmr_d8.5"] is True  # all 20 are below 8.5 m
+
+
+def test_no_correspondences():
+    src, ref, T_gt = _pair_with_distances([1.0])
+    out = feature_match_metrics(src, ref, np.empty(0, np.int32), np.empty(0, np.int32), T_gt)
+    assert out["n_corr"] == 0
+    assert out["ir"] == 0.0
+    assert out["fmr"] is False
+    assert all(out[c] in (0.0, False) for c in feature_sweep_columns())
+
+
+def test_bad_correspondences_are_rejected():
+    src, ref, T_gt = _pair_with_distances([1.0, 2.0])
+    with pytest.raises(ValueError, match="length"):
+        feature_match_metrics(src, ref, [0, 1], [0], T_gt)
+    with pytest.raises(IndexError):
+        feature_match_metrics(src, ref, [0, 2], [0, 1], T_gt)
+
+
+def test_threshold_constants_and_columns():
+    assert len(IR_DISTANCES_M) == 21
+    assert IR_DISTANCES_M[0] == 0.0
+    assert IR_DISTANCES_M[4] == 2.0
+    assert IR_DISTANCES_M[-1] == 10.0
+    assert len(FMR_RATIOS) == 21
+    assert FMR_RATIOS[5] == 0.05
+    assert FMR_RATIOS[-1] == 0.2
+    cols = feature_sweep_columns()
+    assert len(cols) == 63
+    assert len(set(cols)) == 63
+    assert cols[:2] == ["ir_d0.0", "ir_d0.5"]
+    assert "fmr_d10.0" in cols
+    assert cols[-1] == "fmr_tau0.20"
