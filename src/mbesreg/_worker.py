@@ -1,9 +1,10 @@
 """The worker process of :mod:`mbesreg.predict`: ``python -m mbesreg._worker FD``.
 
 It talks to its parent over a socket (file descriptor ``FD``, a
-``multiprocessing.connection.Connection``): first a setup message (adapter, params, threads,
-model path, device), answered ``("ready", None)`` or ``("fatal", message)``; then one task
-per pair, answered ``("ok", (MethodResult, runtime_s))`` or ``("error", (message, tb))``.
+``multiprocessing.connection.Connection``): first a setup message (adapter module, learned
+flag, params, threads, model path, device), answered ``("ready", None)`` or
+``("fatal", message)``; then one task per pair, answered
+``("ok", (MethodResult, runtime_s))`` or ``("error", (message, tb))``.
 A separate interpreter (not ``multiprocessing``'s spawn) so that it never re-imports the
 caller's ``__main__`` (a Snakemake script) and its thread settings apply before Open3D or
 torch are imported.
@@ -18,14 +19,15 @@ from multiprocessing.connection import Connection
 
 
 def serve(conn: Connection) -> None:
-    from .methods import ADAPTERS, get_adapter
+    from importlib import import_module
+
     from .methods.base import MethodContext
 
-    adapter, params, threads, model_path, device = conn.recv()
+    module, learned, params, threads, model_path, device = conn.recv()
     try:
-        mod = get_adapter(adapter)
+        mod = import_module(module)
         model = None
-        if ADAPTERS[adapter].learned:
+        if learned:
             import torch
 
             torch.set_num_threads(threads)

@@ -72,7 +72,7 @@ def pair_seed(pair_id: str, method: str) -> int:
 class _Worker:
     """A worker interpreter (see :mod:`mbesreg._worker`) and its connection."""
 
-    def __init__(self, adapter, params, threads, model_path, device, timeout_s):
+    def __init__(self, adapter, module, learned, params, threads, model_path, device, timeout_s):
         parent_sock, child_sock = socket.socketpair()
         env = dict(os.environ)
         for k in _THREAD_VARS:
@@ -185,8 +185,13 @@ def run_shard(
     model_path: str | Path | None = None,
     device: str = "cpu",
     progress: bool = True,
+    adapter_module: str | None = None,
 ) -> pd.DataFrame:
-    """Register every pair of one shard and write its prediction rows (atomically)."""
+    """Register every pair of one shard and write its prediction rows (atomically).
+
+    ``adapter_module`` runs another module in place of the registered adapter's (the tests
+    use it to exercise failures); everything else about the adapter stays as registered.
+    """
     info = ADAPTERS.get(adapter)
     if info is None:
         raise ValueError(f"method {method!r}: unknown adapter {adapter!r}")
@@ -202,7 +207,16 @@ def run_shard(
             ref = np.asarray(data.ref[j])
             T_gt = data.T_ref_src_gt(j) if info.needs_gt else None
             if worker is None:
-                worker = _Worker(adapter, params, threads, model_path, device, pair_timeout_s)
+                worker = _Worker(
+                    adapter,
+                    adapter_module or info.module,
+                    info.learned,
+                    params,
+                    threads,
+                    model_path,
+                    device,
+                    pair_timeout_s,
+                )
             worker.parent.send((src, ref, T_gt, pair_seed(pair_id, method), pair_id))
             t0 = time.perf_counter()
             if not worker.parent.poll(pair_timeout_s):

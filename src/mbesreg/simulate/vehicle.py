@@ -81,7 +81,7 @@ def lawnmower(s: np.ndarray, plan: BlockPlan):
     centre = end + radius * n
     rel0 = -n  # from the centre back to the line's end
     # rotate rel0 by +-phi: the turn towards +n proceeds counter- or clockwise with sign
-    rot = -sign * phi if np.cross(d, n) < 0 else sign * phi
+    rot = -sign * phi if d[0] * n[1] - d[1] * n[0] < 0 else sign * phi
     c, si = np.cos(rot), np.sin(rot)
     rel = np.stack([c * rel0[0] - si * rel0[1], si * rel0[0] + c * rel0[1]], axis=1)
     turn_pos = centre + radius * rel

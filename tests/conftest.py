@@ -1,0 +1,58 @@
+"""Shared fixtures: one small simulated survey, built once per test session.
+
+The survey (a 260-ping test block) goes through the same stage functions the workflow
+calls: simulator -> NaviEdit XYZ files -> cube -> submaps -> pairs of every level.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from support import LEVELS, SMALL_SURVEY
+
+from mbesreg.cube import write_cube
+from mbesreg.io import get_reader
+from mbesreg.pairs import PairConfig, build_pairs
+from mbesreg.simulate.survey import simulate_survey
+from mbesreg.submaps import build_submaps
+from mbesreg.survey_files import resolve_files
+
+
+class Survey:
+    """Paths of the session's small survey."""
+
+    def __init__(self, root: Path):
+        self.root = root
+        self.raw = root / "raw"
+        self.cube = root / "cube" / "pings.zarr"
+        self.submaps = root / "submaps"
+
+    def pairs(self, split: str, overlap: float) -> tuple[Path, Path]:
+        d = self.root / "pairs" / split / f"overlap~{overlap:.1f}"
+        return d / "pairs.parquet", d / "clouds.zarr"
+
+
+def build_small_survey(root: Path) -> Survey:
+    s = Survey(root)
+    simulate_survey(SMALL_SURVEY, s.raw, progress=False)
+    sf = resolve_files({"source": "simulator"}, s.raw)
+    write_cube(
+        s.cube,
+        sf.files,
+        get_reader("xyz", n_beams=sf.n_beams, epsg=sf.epsg, sonar=sf.sonar),
+        survey="small",
+        split_of_file=lambda f: sf.split_of[str(f)],
+        progress=False,
+    )
+    build_submaps(
+        s.cube, s.submaps / "manifest.parquet", s.submaps / "submaps.zarr", progress=False
+    )
+    for r in LEVELS:
+        build_pairs(s.submaps, "test", r, *s.pairs("test", r), PairConfig(), progress=False)
+    return s
+
+
+@pytest.fixture(scope="session")
+def small_survey(tmp_path_factory) -> Survey:
+    return build_small_survey(tmp_path_factory.mktemp("small_survey"))
