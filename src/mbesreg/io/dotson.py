@@ -75,6 +75,8 @@ _FOLDER_RE = re.compile(r"^patches-(\d+)pings-(\d+)beams-(\d+)pings_step-(\d+)be
 _STEM_RE = re.compile(r"^[0-9]+$")
 _ZSTD = zarr.codecs.ZstdCodec(level=3)
 _REQUIRED = ("submap", "ping_id_start", "ping_id_end")
+#: The keys read (the others, e.g. ``beam_id_start``, are not needed and not loaded).
+_KEYS = (*_REQUIRED, "idx", "start_filename", "end_filename", "end_id_in_file")
 
 
 @dataclass
@@ -86,6 +88,7 @@ class DotsonPatch:
         xyz: (M, 3) float64 absolute soundings, x = easting, y = northing (m, EPSG:32712),
             z = elevation (m, up: the file's depth negated); rows with a non-finite value
             dropped. The values are the file's float32 values, exactly widened.
+        idx: the ``idx`` key (the patch index the authors stored; -1 when absent).
         ping_id_start, ping_id_end: the patch's ping range in its split (end exclusive).
         start_filename, end_filename: source file id of ``ping_id_start`` and of
             ``ping_id_end`` (one ping past the patch), as text; "" when absent.
@@ -95,6 +98,7 @@ class DotsonPatch:
 
     path: Path
     xyz: np.ndarray
+    idx: int
     ping_id_start: int
     ping_id_end: int
     start_filename: str
@@ -116,9 +120,14 @@ class DotsonPatch:
         return self.end_filename
 
 
-def _scalar_text(value: np.ndarray) -> str:
-    """A 0-d npz entry (int file id or string) as text: ``77`` -> "77"."""
-    v = np.asarray(value).reshape(-1)[0].item()
+def _scalar_text(path: Path, data, key: str) -> str:
+    """A one-value npz entry (int file id or string) as text: ``77`` -> "77"; "" if absent."""
+    if key not in data:
+        return ""
+    arr = np.asarray(data[key])
+    if arr.size != 1:
+        raise ReaderError(path, f"key {key!r} holds {arr.size} values, not one")
+    v = arr.reshape(-1)[0].item()
     if isinstance(v, float) and v.is_integer():
         v = int(v)
     return str(v)
@@ -137,8 +146,9 @@ def _scalar_int(path: Path, data, key: str) -> int:
         raise ReaderError(path, f"key {key!r} is not one integer ({e})") from e
 
 
-def _load_npz(path: Path) -> tuple[dict[str, np.ndarray], str]:
-    """Every entry of an npz file and the sha256 of its bytes (read once, no pickle)."""
+def _load_npz(path: Path) -> tuple[dict[str, np.ndarray], list[str], str]:
+    """The entries :data:`_KEYS` of an npz file, all its key names, and the sha256 of its
+    bytes (the file is read once; no pickle)."""
     try:
         blob = path.read_bytes()
     except OSError as e:
@@ -149,10 +159,11 @@ def _load_npz(path: Path) -> tuple[dict[str, np.ndarray], str]:
         if not isinstance(z, np.lib.npyio.NpzFile):
             raise ValueError("a single .npy array, not an .npz archive")
         with z:
-            data = {k: z[k] for k in z.files}
+            names = list(z.files)
+            data = {k: z[k] for k in _KEYS if k in names}
     except (zipfile.BadZipFile, zlib.error, ValueError, OSError, EOFError, KeyError) as e:
         raise ReaderError(path, f"not a readable .npz patch file ({e})") from e
-    return data, digest
+    return data, names, digest
 
 
 def read_patch(path: str | Path) -> DotsonPatch:
@@ -163,13 +174,13 @@ def read_patch(path: str | Path) -> DotsonPatch:
     finite rows, or a ping range with ``end <= start``.
     """
     path = Path(path)
-    data, digest = _load_npz(path)
+    data, names, digest = _load_npz(path)
     missing = [k for k in _REQUIRED if k not in data]
     if missing:
         raise ReaderError(
             path,
             f"not a DotsonEast patch: no key {', '.join(map(repr, missing))} "
-            f"(keys: {', '.join(data) or 'none'})",
+            f"(keys: {', '.join(names) or 'none'})",
         )
     sub = np.asarray(data["submap"])
     if sub.ndim != 2 or sub.shape[1] != 3:
@@ -188,10 +199,11 @@ def read_patch(path: str | Path) -> DotsonPatch:
     return DotsonPatch(
         path=path,
         xyz=xyz,
+        idx=_scalar_int(path, data, "idx") if "idx" in data else -1,
         ping_id_start=p0,
         ping_id_end=p1,
-        start_filename=_scalar_text(data["start_filename"]) if "start_filename" in data else "",
-        end_filename=_scalar_text(data["end_filename"]) if "end_filename" in data else "",
+        start_filename=_scalar_text(path, data, "start_filename"),
+        end_filename=_scalar_text(path, data, "end_filename"),
         end_id_in_file=(
             _scalar_int(path, data, "end_id_in_file") if "end_id_in_file" in data else -1
         ),
@@ -279,8 +291,8 @@ def build_submaps_from_dotson(
     Both outputs are written atomically. Raises :class:`ReaderError` (a ValueError) naming
     the file or folder for a missing root or split folder, a split without patches, a
     non-integer or non-consecutive stem, an unreadable patch, a patch without ``submap``
-    or with a wrong shape, and ValueError for an unknown split or ping ranges that do not
-    increase with the patch index.
+    or with a wrong shape, and ValueError for an unknown split, an ``idx`` key that is not
+    the file's index, or ping ranges that do not increase with the patch index.
     """
     root = Path(root)
     splits = list(splits)
@@ -338,6 +350,8 @@ def build_submaps_from_dotson(
             prev = None
             for j, path in enumerate(files[s]):
                 patch = read_patch(path)
+                if patch.idx not in (-1, j):
+                    raise ValueError(f"{path}: its 'idx' key is {patch.idx}, not {j}")
                 if prev is not None and (
                     patch.ping_id_start <= prev.ping_id_start
                     or patch.ping_id_end <= prev.ping_id_end

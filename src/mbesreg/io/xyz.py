@@ -13,11 +13,14 @@ unparseable field are dropped; a file that ends mid-row loses that row, with a w
 An optional navigation sidecar ``<stem>.nav.csv`` (or ``.nav.csv.gz``) next to the export,
 with columns ``ping_no,time,x,y,z,roll,pitch,heading`` (one row per ping, in ping order),
 supplies the vehicle's position (the export itself only has the soundings); the survey
-simulator writes one.
+simulator writes one. Its rows are matched to the export's pings by ``ping_no``, walking both
+in order: a ping without any sounding has a sidecar row but no export row, so matching by
+position would shift every later ping onto its predecessor's navigation and time.
 """
 
 from __future__ import annotations
 
+import bisect
 import gzip
 import io
 import itertools
@@ -109,6 +112,38 @@ def _epoch_seconds(yyyy: np.ndarray, mmddhhmm: np.ndarray, ss: np.ndarray) -> np
     days = months.astype("datetime64[D]") + (day - 1).astype("timedelta64[D]")
     secs = days.astype("datetime64[s]").astype(np.int64).astype(np.float64)
     return secs + hour * 3600.0 + minute * 60.0 + ss
+
+
+class _NavCursor:
+    """Matches the export's pings to the sidecar's rows by ping number, in order.
+
+    The export's pings are a subsequence of the sidecar's (pings without soundings are
+    missing from the export), and ping numbers wrap at 65536, so each ping takes the first
+    sidecar row at or after the last match with its number. A ping with no such row gets
+    no navigation (counted in ``missing``).
+    """
+
+    def __init__(self, table: np.ndarray):
+        self.table = table
+        self.row = 0
+        self.missing = 0
+        self._rows: dict[int, list[int]] = {}
+        for j, p in enumerate(table[:, 0].tolist()):
+            if np.isfinite(p):
+                self._rows.setdefault(int(p), []).append(j)
+
+    def match(self, ping_no: np.ndarray) -> np.ndarray:
+        """Sidecar row of each ping (-1 where none), advancing the cursor."""
+        out = np.full(len(ping_no), -1, dtype=np.int64)
+        for k, p in enumerate(ping_no.tolist()):
+            rows = self._rows.get(int(p), ())
+            i = bisect.bisect_left(rows, self.row)
+            if i < len(rows):
+                out[k] = rows[i]
+                self.row = rows[i] + 1
+            else:
+                self.missing += 1
+        return out
 
 
 class NaviEditXYZReader(Reader):
@@ -224,6 +259,7 @@ class NaviEditXYZReader(Reader):
         if path.stat().st_size == 0:
             raise ReaderError(path, "file is empty")
         nav_table = self._load_nav(path)
+        nav_cursor = _NavCursor(nav_table) if nav_table is not None else None
         carry = None
         n_done = 0
         for batch in self._batches(path):
@@ -237,18 +273,25 @@ class NaviEditXYZReader(Reader):
             carry = batch[~keep].reset_index(drop=True)
             if keep.any():
                 yield from self._blocks(
-                    path, batch[keep], group[keep], n_done, chunk_pings, nav_table
+                    path, batch[keep], group[keep], n_done, chunk_pings, nav_cursor
                 )
                 n_done += int(group[keep][-1]) + 1
         if carry is not None and len(carry):
             yield from self._blocks(
-                path, carry, np.zeros(len(carry), dtype=np.int64), n_done, chunk_pings, nav_table
+                path, carry, np.zeros(len(carry), dtype=np.int64), n_done, chunk_pings, nav_cursor
             )
             n_done += 1
         if n_done == 0:
             raise ReaderError(path, "no soundings found (every row is empty, NaN or malformed)")
+        if nav_cursor is not None and nav_cursor.missing:
+            warnings.warn(
+                f"{path}: {nav_cursor.missing} of {n_done} pings have no row in the navigation "
+                f"sidecar {nav_sidecar_path(path)} (matched by ping_no, in order); their vehicle "
+                "position is NaN",
+                stacklevel=2,
+            )
 
-    def _blocks(self, path, df, group, first_ping, chunk_pings, nav_table):
+    def _blocks(self, path, df, group, first_ping, chunk_pings, nav_cursor):
         beam = df["Beam No"].to_numpy(np.int64)
         if beam.min() < 0 or beam.max() >= self.n_beams:
             raise ReaderError(
@@ -273,11 +316,12 @@ class NaviEditXYZReader(Reader):
             if col in df.columns:
                 nav[:, k] = first[col].to_numpy(np.float64)
         ping_in_file = first_ping + np.arange(n_pings, dtype=np.int64)
-        if nav_table is not None:
-            idx = ping_in_file[ping_in_file < len(nav_table)]
-            nav[: len(idx)] = nav_table[idx, 2:8]
-            t = nav_table[idx, 1]
-            time[: len(idx)] = np.where(np.isfinite(t), t, time[: len(idx)])
+        if nav_cursor is not None:
+            rows = nav_cursor.match(first["Ping No"].to_numpy(np.int64))
+            ok = rows >= 0
+            nav[ok] = nav_cursor.table[rows[ok], 2:8]
+            t = nav_cursor.table[rows[ok], 1]
+            time[ok] = np.where(np.isfinite(t), t, time[ok])
         for a in range(0, n_pings, chunk_pings):
             b = min(a + chunk_pings, n_pings)
             sel = (group >= a) & (group < b)
