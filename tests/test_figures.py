@@ -1,0 +1,438 @@
+"""The paper's figures (mbesreg.figures) on synthetic summaries, a synthetic pair and cube."""
+
+from __future__ import annotations
+
+import zlib
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import zarr
+from matplotlib.colors import to_hex
+from matplotlib.figure import Figure
+
+from mbesreg import figures
+from mbesreg.cube import write_cube
+from mbesreg.geometry import apply_transform, invert_transform, make_transform, rot_z
+from mbesreg.io.base import FileInfo, PingBlock, Reader
+from mbesreg.metrics import feature_sweep_columns, metric_columns
+from mbesreg.plotstyle import KNOWN_STYLES, effective_overlap_label, method_styles
+from mbesreg.tables import summary_table
+
+METHODS = ["gicp", "fpfh", "custom", "gt", "null"]
+LEVELS = [0.2, 0.6, 1.0]
+
+# ---------------------------------------------------------------------------------------------
+# Synthetic summary
+
+
+def _group(method: str, r: float, n: int = 4):
+    rng = np.random.default_rng(zlib.crc32(f"{method}:{r}".encode()))
+    df = pd.DataFrame({c: np.zeros(n) for c in metric_columns(True)})
+    good = method != "null"
+    df["success"] = [True] * (n - 1) + [method in ("gt", "null") or r > 0.5]
+    df["recalled"] = good
+    df["rre_deg"] = 0.0 if method == "gt" else rng.uniform(0, 4, n)
+    df["rte_m"] = 0.0 if method == "gt" else rng.uniform(0, 8, n)
+    df["consistency"] = {"gt": 0.5, "null": 20.0}.get(method, 1.0 + (1 - r))
+    df["hit_by_both"] = 0.5 * r
+    df["hit_by_one"] = 0.9
+    df["predicted_overlap"] = df["hit_by_both"]
+    if method == "fpfh":
+        df["fmr"] = [1.0, 1.0, 0.0, float(r > 0.3)]
+        df["ir"] = 0.1
+    else:
+        for c in ["fmr", "ir", *feature_sweep_columns()]:
+            df[c] = np.nan
+    df.insert(0, "pair_id", [f"test-{r:.1f}-{i:05d}" for i in range(n)])
+    pred = pd.DataFrame({"pair_id": df["pair_id"], "runtime_s": 0.1, "status": "ok"})
+    return (method, "test", r, df, pred)
+
+
+@pytest.fixture(scope="module")
+def summary() -> pd.DataFrame:
+    return summary_table([_group(m, r) for m in METHODS for r in LEVELS], methods=METHODS)
+
+
+def _legend_labels(fig: Figure) -> list[str]:
+    return [t.get_text() for leg in fig.legends for t in leg.get_texts()]
+
+
+def _line_colors(fig: Figure) -> dict[str, str]:
+    return {
+        line.get_label(): to_hex(line.get_color()) for ax in fig.axes for line in ax.get_lines()
+    }
+
+
+def _assert_written_twice_identically(write, tmp_path: Path, min_png: int = 5000) -> None:
+    """``write(png, pdf)`` twice: non-trivial files with identical bytes."""
+    out = []
+    for run in ("a", "b"):
+        png, pdf = tmp_path / run / "fig.png", tmp_path / run / "fig.pdf"
+        png.parent.mkdir(parents=True, exist_ok=True)
+        write(png, pdf)
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert pdf.read_bytes()[:5] == b"%PDF-"
+        assert png.stat().st_size > min_png
+        assert pdf.stat().st_size > 3000
+        out.append((png.read_bytes(), pdf.read_bytes()))
+    assert out[0][0] == out[1][0], "PNG differs between renders"
+    assert out[0][1] == out[1][1], "PDF differs between renders"
+    assert b"CreationDate" not in out[0][1]
+    assert b"Matplotlib" not in out[0][1]
+
+
+# ---------------------------------------------------------------------------------------------
+# Styles
+
+
+def test_method_styles_fixed_and_fallback():
+    styles = method_styles(["custom", "gicp", "other", "gt", "null"])
+    assert styles["gicp"] == KNOWN_STYLES["gicp"]
+    assert styles["gt"].color == "black"
+    assert styles["gt"].linestyle == "--"
+    assert styles["null"].linestyle == ":"
+    assert styles["custom"].color != styles["other"].color
+    assert styles["custom"].label == "custom"
+    # a fallback colour does not depend on the known methods around it
+    assert method_styles(["custom"])["custom"] == styles["custom"]
+    colors = [s.color for s in styles.values()]
+    assert len(set(colors)) == len(colors)
+    assert effective_overlap_label(0.6) == "30 %"
+    assert effective_overlap_label([1.0, 0.2]) == ["50 %", "10 %"]
+
+
+# ---------------------------------------------------------------------------------------------
+# Summary figures
+
+
+def test_consistency_figure(summary, tmp_path):
+    fig = figures.plot_consistency(summary)
+    axes = [ax for ax in fig.axes if ax.get_lines()]
+    assert len(axes) == 3
+    assert [ax.get_ylabel() for ax in axes] == [
+        "Consistency error (m)",
+        "Predicted overlap (%)",
+        "Success rate (%)",
+    ]
+    for ax in axes:
+        assert ax.get_xlabel() == "Effective overlap (%)"
+        lo, hi = ax.get_xlim()
+        assert lo > hi  # 50 -> 10 %
+        assert list(ax.get_xticks()) == [50, 30, 10]
+    assert _legend_labels(fig) == ["GICP", "FPFH", "custom", "GT", "Null (identity)"]
+    gt_line = next(line for line in axes[0].get_lines() if line.get_label() == "GT")
+    assert gt_line.get_linestyle() == "--"
+    assert to_hex(gt_line.get_color()) == "#000000"
+    succ = next(line for line in axes[2].get_lines() if line.get_label() == "GICP")
+    np.testing.assert_allclose(succ.get_xdata(), [50, 30, 10])
+    np.testing.assert_allclose(succ.get_ydata(), [100, 100, 75])
+    ovl = next(line for line in axes[1].get_lines() if line.get_label() == "FPFH")
+    np.testing.assert_allclose(ovl.get_ydata(), [50, 30, 10])
+    _assert_written_twice_identically(
+        lambda png, pdf: figures.write_consistency_figure(summary, png, pdf), tmp_path
+    )
+
+
+def test_transformation_figure_and_csv_input(summary, tmp_path):
+    csv = tmp_path / "summary.csv"
+    summary.to_csv(csv, index=False, lineterminator="\n")
+    fig = figures.plot_transformation(csv)  # a summary.csv path works too
+    axes = [ax for ax in fig.axes if ax.get_lines()]
+    assert [ax.get_ylabel() for ax in axes] == [
+        "Registration recall (%)",
+        "Mean RRE (deg)",
+        "Mean RTE (m)",
+    ]
+    assert "Null (identity)" in _legend_labels(fig)  # read back as a name, not NaN
+    rec = next(line for line in axes[0].get_lines() if line.get_label() == "GICP")
+    np.testing.assert_allclose(rec.get_ydata(), 100 * summary.query("method == 'gicp'")["recall"])
+    fig_all = figures.plot_transformation(summary, recall_column="recall_all")
+    rec_all = next(line for line in fig_all.axes[0].get_lines() if line.get_label() == "GICP")
+    np.testing.assert_allclose(rec_all.get_ydata(), [100, 100, 75])
+    with pytest.raises(ValueError, match="recall_column"):
+        figures.plot_transformation(summary, recall_column="rre")
+    _assert_written_twice_identically(
+        lambda png, pdf: figures.write_transformation_figure(summary, png, pdf), tmp_path
+    )
+
+
+def test_correspondence_figure_only_feature_methods(summary, tmp_path):
+    fig = figures.plot_correspondence(summary)
+    assert _legend_labels(fig) == ["FPFH"]  # methods without FMR data are left out
+    (line,) = fig.axes[0].get_lines()
+    np.testing.assert_allclose(line.get_ydata(), [75, 75, 50])
+    assert fig.axes[0].get_ylabel() == "FMR (%)"
+    # the feature method keeps its colour across figures
+    assert _line_colors(fig)["FPFH"] == _line_colors(figures.plot_consistency(summary))["FPFH"]
+    _assert_written_twice_identically(
+        lambda png, pdf: figures.write_correspondence_figure(summary, png, pdf), tmp_path
+    )
+
+
+def test_correspondence_figure_without_feature_method(summary, tmp_path):
+    no_feat = summary[summary["method"] != "fpfh"]
+    fig = figures.plot_correspondence(no_feat)
+    assert fig.legends == []
+    assert fig.axes[0].get_lines() == []
+    assert any("no feature-based method" in t.get_text() for t in fig.axes[0].texts)
+    figures.save_figure(fig, tmp_path / "c.png", tmp_path / "c.pdf")
+    assert (tmp_path / "c.png").stat().st_size > 1000
+
+
+def test_split_selection(summary):
+    two = pd.concat([summary, summary.assign(split="val")], ignore_index=True)
+    fig = figures.plot_consistency(two)  # several splits: test by default
+    assert "test split" in fig.get_suptitle()
+    assert "val split" in figures.plot_consistency(two, split="val").get_suptitle()
+    with pytest.raises(ValueError, match="not in the summary"):
+        figures.plot_consistency(summary, split="train")
+    with pytest.raises(ValueError, match="several splits"):
+        figures.plot_consistency(two[two["split"] == "val"].assign(split="x").pipe(
+            lambda d: pd.concat([d, d.assign(split="y")])))  # fmt: skip
+    # a method order restricts and orders the lines
+    fig = figures.plot_consistency(summary, methods=["null", "gicp"])
+    assert _legend_labels(fig) == ["Null (identity)", "GICP"]
+
+
+# ---------------------------------------------------------------------------------------------
+# Example pair
+
+
+def _surface(rng, n: int) -> np.ndarray:
+    x = rng.uniform(-40, 40, n)
+    y = rng.uniform(-20, 20, n)
+    z = 3 * np.sin(x / 8) + 2 * np.cos(y / 6)
+    return np.c_[x, y, z]
+
+
+def _simple_features(points: np.ndarray) -> np.ndarray:
+    p = np.asarray(points, dtype=np.float64)
+    return np.c_[p[:, 2], np.sin(p[:, 0] / 5), np.cos(p[:, 1] / 5)]
+
+
+@pytest.fixture(scope="module")
+def pair_files(tmp_path_factory):
+    """pairs.parquet + clouds.zarr with two pairs, and per-method prediction files."""
+    root = tmp_path_factory.mktemp("pairs")
+    rng = np.random.default_rng(1)
+    T_gt = make_transform(rot_z(np.radians(5)), [3.0, -2.0, 0.5])
+    n, n_pairs = 400, 2
+    src = np.empty((n_pairs, n, 3), dtype=np.float32)
+    ref = np.empty((n_pairs, n, 3), dtype=np.float32)
+    for k in range(n_pairs):
+        ref[k] = _surface(rng, n)
+        src[k] = apply_transform(invert_transform(T_gt), _surface(rng, n))
+    ids = [f"test-0.6-{k:05d}" for k in range(n_pairs)]
+    pd.DataFrame(
+        {"pair_id": ids, "index": range(n_pairs), "T_ref_src_gt": [T_gt.reshape(16).tolist()] * 2}
+    ).to_parquet(root / "pairs.parquet", index=False)
+    g = zarr.open_group(root / "clouds.zarr", mode="w", zarr_format=3)
+    g.create_array("src", data=src)
+    g.create_array("ref", data=ref)
+    preds = {
+        "gicp": make_transform(np.eye(3), [0.5, 0.0, 0.0]) @ T_gt,
+        "fpfh": make_transform(rot_z(np.radians(2)), [0.0, 0.0, 0.0]) @ T_gt,
+        "gt": T_gt,
+        "null": np.eye(4),
+    }
+    paths = {}
+    for m, T in preds.items():
+        p = root / f"{m}.parquet"
+        pd.DataFrame(
+            {
+                "pair_id": ids,
+                "T_ref_src_pred": [T.reshape(16).tolist(), np.eye(4).reshape(16).tolist()],
+                "success": [m != "fpfh", False],
+            }
+        ).to_parquet(p, index=False)
+        paths[m] = p
+    return root / "pairs.parquet", root / "clouds.zarr", paths, T_gt
+
+
+def test_load_example_pair(pair_files):
+    pairs, clouds, preds, T_gt = pair_files
+    pair = figures.load_example_pair(pairs, clouds, preds, index=0)
+    assert pair.pair_id == "test-0.6-00000"
+    assert pair.src.shape == (400, 3)
+    assert pair.src.dtype == np.float64
+    np.testing.assert_allclose(pair.T_ref_src_gt, T_gt)
+    assert list(pair.predictions) == ["gicp", "fpfh", "gt", "null"]
+    np.testing.assert_allclose(pair.predictions["gt"][0], T_gt)
+    assert pair.predictions["fpfh"][1] is False
+    with pytest.raises(ValueError, match="no pair with index 7"):
+        figures.load_example_pair(pairs, clouds, preds, index=7)
+
+
+def test_example_pair_figure(pair_files, tmp_path):
+    pairs, clouds, preds, _ = pair_files
+    pair = figures.load_example_pair(pairs, clouds, preds, index=0)
+    fig = figures.plot_example_pair(pair, {"fpfh": _simple_features}, tsne_points=80, seed=3)
+    titles = [ax.get_title() for ax in fig.axes]
+    assert sum("t-SNE" in t for t in titles) == 1  # only the feature method has one
+    assert sum("consistency error, mean" in t for t in titles) == 4
+    assert any(t.startswith("FPFH: RRE 2.00 deg") and t.endswith("failed") for t in titles)
+    assert any(t.startswith("GT: RRE 0.00 deg, RTE 0.00 m") for t in titles)
+    cbars = [ax for ax in fig.axes if ax.get_ylabel() == "Consistency error (m)"]
+    assert len(cbars) == 4
+    _assert_written_twice_identically(
+        lambda png, pdf: figures.write_example_pair_figure(
+            pairs,
+            clouds,
+            preds,
+            png,
+            pdf,
+            index=0,
+            feature_fns={"fpfh": _simple_features},
+            tsne_points=80,
+            seed=3,
+        ),
+        tmp_path,
+        min_png=20000,
+    )
+
+
+def test_example_pair_without_features_has_two_columns(pair_files):
+    pairs, clouds, preds, _ = pair_files
+    pair = figures.load_example_pair(pairs, clouds, preds, index=1)
+    fig = figures.plot_example_pair(pair, None, methods=["gt", "null"])
+    assert not any("t-SNE" in ax.get_title() for ax in fig.axes)
+    assert sum(bool(ax.get_title()) for ax in fig.axes) == 4
+    with pytest.raises(ValueError, match="no prediction"):
+        figures.plot_example_pair(pair, None, methods=["icp"])
+
+
+def test_tsne_of_features_subset_and_determinism():
+    rng = np.random.default_rng(0)
+    f_src, f_ref = rng.normal(size=(300, 4)), rng.normal(size=(50, 4))
+    emb, is_src, idx = figures.tsne_of_features(f_src, f_ref, n_points=120, seed=5)
+    assert emb.shape == (110, 2)  # 60 source, the reference has only 50
+    assert is_src.sum() == 60
+    assert len(set(idx[is_src])) == 60
+    assert idx[~is_src].tolist() == list(range(50))
+    emb2, _, idx2 = figures.tsne_of_features(f_src, f_ref, n_points=120, seed=5)
+    np.testing.assert_array_equal(emb, emb2)
+    np.testing.assert_array_equal(idx, idx2)
+    colors = figures.position_colors(np.c_[np.arange(4.0), np.zeros(4), -np.arange(4.0)])
+    np.testing.assert_allclose(colors[:, 0], [0, 1 / 3, 2 / 3, 1])
+    np.testing.assert_allclose(colors[:, 1], 0.5)
+    np.testing.assert_allclose(colors[:, 2], [1, 2 / 3, 1 / 3, 0])
+
+
+def test_adapter_feature_function():
+    assert figures.adapter_feature_function("gicp") is None
+    assert figures.adapter_feature_function("null") is None
+    fn = figures.adapter_feature_function("fpfh")
+    pts = _surface(np.random.default_rng(2), 300)
+    feat = fn(pts)
+    assert feat.shape == (300, 33)
+    assert np.isfinite(feat).all()
+
+
+# ---------------------------------------------------------------------------------------------
+# Trajectory
+
+N_BEAMS = 16
+PINGS_PER_FILE = 60
+
+
+class _FakeReader(Reader):
+    """Three lines of 60 pings; only the first file (train) has vehicle navigation."""
+
+    name = "fake"
+
+    def info(self, path: Path) -> FileInfo:
+        return FileInfo(sonar="fake", epsg=32712, n_beams=N_BEAMS)
+
+    def read(self, path: Path, *, chunk_pings: int = 1000):
+        k = {12: 0, 77: 1, 85: 2}[int(path.name.split("-")[1])]  # line number
+        p = np.arange(PINGS_PER_FILE, dtype=np.float64)
+        x = 460_000.0 + 2.0 * (p + k * PINGS_PER_FILE)
+        y = 1_770_000.0 + 50.0 * k + 0 * p
+        across = np.linspace(-30, 30, N_BEAMS)
+        xyz = np.empty((PINGS_PER_FILE, N_BEAMS, 3))
+        xyz[..., 0] = x[:, None]
+        xyz[..., 1] = y[:, None] + across[None, :]
+        xyz[..., 2] = -800.0 - 0.1 * (x[:, None] - 460_000.0) - 0.01 * across[None, :] ** 2
+        xyz[:, :3] = np.nan  # missing outer beams
+        if k == 1:
+            xyz[5] = np.nan  # a test ping without soundings
+        nav = np.full((PINGS_PER_FILE, 6), np.nan)
+        if k == 0:
+            nav[:, 0], nav[:, 1], nav[:, 2] = x, y, -700.0
+        for a in range(0, PINGS_PER_FILE, chunk_pings):
+            b = min(a + chunk_pings, PINGS_PER_FILE)
+            yield PingBlock(xyz[a:b], p[a:b] + 1.6e9, nav[a:b], np.arange(a, b, dtype=np.int64))
+
+
+@pytest.fixture(scope="module")
+def cube_path(tmp_path_factory):
+    root = tmp_path_factory.mktemp("cube")
+    files = []
+    for fid in (12, 77, 85):
+        f = root / f"EM2040-{fid:04d}-line.fake"
+        f.write_bytes(b"fake")
+        files.append(f)
+    split = {12: "train", 77: "test", 85: "val"}
+    write_cube(
+        root / "cube.zarr",
+        files,
+        _FakeReader(),
+        survey="Synthetic",
+        split_of_file=lambda f: split[int(f.name.split("-")[1])],
+        chunk_pings=32,
+        progress=False,
+    )
+    return root / "cube.zarr"
+
+
+def test_ping_positions_nav_and_sounding_fallback(cube_path):
+    from mbesreg.cube import open_cube
+
+    cube = open_cube(cube_path)
+    pos = figures.ping_positions(cube, np.array([3, 70, 65, 179]))
+    assert pos["position_from_nav"].tolist() == [True, False, False, False]
+    assert pos["x"].iloc[0] == 460_006.0
+    assert pos["vehicle_depth"].iloc[0] == 700.0
+    assert np.isnan(pos["vehicle_depth"].iloc[1])
+    xyz = cube.xyz[70]
+    ok = np.isfinite(xyz).all(axis=1)
+    np.testing.assert_allclose(pos.loc[1, ["x", "y"]], xyz[ok, :2].mean(axis=0))
+    assert pos["seafloor_depth"].iloc[1] == pytest.approx(-xyz[ok, 2].mean())
+    assert pos.loc[2, ["x", "y", "seafloor_depth"]].isna().all()  # ping 65 has no soundings
+
+
+def test_survey_track_and_test_area(cube_path):
+    track = figures.survey_track(cube_path, every=10)
+    t = track.track
+    assert t["ping"].tolist() == list(range(0, 180, 10))
+    assert t["split"].tolist() == ["train"] * 6 + ["test"] * 6 + ["val"] * 6
+    assert track.depth_source == "seafloor"  # nav depth missing for most pings
+    np.testing.assert_allclose(t["depth"], t["seafloor_depth"])
+    # test pings 60..119 (ping 65 has no position): x = 460000 + 2 p, y around 1770050
+    xa, xb, ya, yb = track.area
+    assert xa == pytest.approx(460_120.0 - 100.0)
+    assert xb == pytest.approx(460_238.0 + 100.0)
+    assert yb - ya == pytest.approx(200.0, abs=1.0)
+    assert track.crs == "EPSG:32712"
+    assert figures.survey_track(cube_path, every=10, depth="vehicle").depth_source == "vehicle"
+    with pytest.raises(ValueError, match="depth must be"):
+        figures.survey_track(cube_path, depth="tide")
+
+
+def test_trajectory_figure(cube_path, tmp_path):
+    track = figures.survey_track(cube_path, every=5)
+    fig = figures.plot_trajectory(track)
+    ax = fig.axes[0]
+    assert ax.get_xlabel() == "Easting − 460000 (m, EPSG:32712)"
+    assert ax.get_ylabel() == "Northing − 1769000 (m, EPSG:32712)"
+    assert ax.get_aspect() == 1.0
+    (rect,) = ax.patches
+    assert rect.get_width() == pytest.approx(track.area[1] - track.area[0])
+    assert rect.get_x() == pytest.approx(track.area[0] - 460_000.0)
+    assert [t.get_text() for t in ax.get_legend().get_texts()] == ["test area (± 100 m)"]
+    assert fig.axes[1].get_ylabel() == "Seafloor depth (m)"
+    _assert_written_twice_identically(
+        lambda png, pdf: figures.write_trajectory_figure(cube_path, png, pdf, every=5), tmp_path
+    )
