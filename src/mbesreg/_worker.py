@@ -49,7 +49,8 @@ def serve(conn: Connection) -> None:
             t0 = time.perf_counter()
             res = mod.register(src, ref, params, threads=threads, context=ctx)
             dt = time.perf_counter() - t0
-            conn.send(("ok", (res, dt)))
+            # scoring only (IR/FMR): outside the timed registration call
+            conn.send(("ok", (res.with_correspondences(), dt)))
         except Exception as e:
             conn.send(("error", (f"{type(e).__name__}: {e}", traceback.format_exc(limit=3))))
 

@@ -19,7 +19,7 @@ from .metrics import evaluate_predictions
 from .pairs import open_pairs
 from .survey_files import resolve_files
 
-__all__ = ["build_cube", "collect_method_metrics", "compute_metrics"]
+__all__ = ["build_cube", "collect_method_metrics", "compute_metrics", "example_pair_figure"]
 
 log = logging.getLogger(__name__)
 
@@ -90,3 +90,51 @@ def collect_method_metrics(method: str, entries: list[dict], out_path) -> pd.Dat
     with atomic_file(out_path) as tmp:
         df.to_parquet(tmp, index=False)
     return df
+
+
+def example_pair_figure(
+    pairs_path,
+    clouds_path,
+    methods: dict,
+    png_path,
+    pdf_path,
+    *,
+    index: int,
+    tsne_points: int = 1500,
+    seed: int = 0,
+    resolution_m: float = 2.0,
+    threads: int = 1,
+) -> None:
+    """The example-pair figure: each method's prediction, error map and feature t-SNE.
+
+    ``methods`` maps a method to ``{adapter, params, predictions, model}``; feature-based
+    methods get their descriptors from their adapter's ``features`` function (a learned
+    method's model is loaded on the CPU from ``model``).
+    """
+    from .figures import adapter_feature_function, write_example_pair_figure
+    from .methods import ADAPTERS, get_adapter
+
+    feature_fns = {}
+    for m, spec in methods.items():
+        info = ADAPTERS[spec["adapter"]]
+        if not info.feature_based:
+            continue
+        model = None
+        if info.learned:
+            model = get_adapter(spec["adapter"]).load_model(spec["model"], spec["params"], "cpu")
+        fn = adapter_feature_function(spec["adapter"], spec["params"], model=model)
+        if fn is not None:
+            feature_fns[m] = fn
+    write_example_pair_figure(
+        pairs_path,
+        clouds_path,
+        {m: spec["predictions"] for m, spec in methods.items()},
+        png_path,
+        pdf_path,
+        index=index,
+        feature_fns=feature_fns,
+        resolution=resolution_m,
+        tsne_points=tsne_points,
+        seed=seed,
+        threads=threads,
+    )

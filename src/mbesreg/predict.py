@@ -69,6 +69,14 @@ def pair_seed(pair_id: str, method: str) -> int:
     return zlib.crc32(f"{method}:{pair_id}".encode())
 
 
+def _fd_or_none(stream):
+    try:
+        stream.flush()
+        return stream.fileno()
+    except (AttributeError, OSError, ValueError):
+        return None
+
+
 class _Worker:
     """A worker interpreter (see :mod:`mbesreg._worker`) and its connection."""
 
@@ -87,11 +95,14 @@ class _Worker:
             pass_fds=[fd],
             env=env,
             stdin=subprocess.DEVNULL,
+            # the worker's messages go where ours go (the job's log under Snakemake)
+            stdout=_fd_or_none(sys.stdout),
+            stderr=_fd_or_none(sys.stderr),
         )
         child_sock.close()
         self.parent = Connection(parent_sock.detach())
         self.parent.send(
-            (adapter, params, threads, str(model_path) if model_path else None, device)
+            (module, learned, params, threads, str(model_path) if model_path else None, device)
         )
         # importing Open3D / torch and loading a model take a while: allow a generous start
         if not self.parent.poll(max(120.0, timeout_s)):

@@ -31,6 +31,9 @@ wildcard_constraints:
     survey=re.escape(SURVEY),
     split="train|val|test",
     overlap=r"0\.[2468]|1\.0",
+    figure="|".join(
+        ["consistency", "transformation", "correspondence", "example_pair", "trajectory"]
+    ),
     method="|".join(re.escape(m) for m in METHODS),
     shard=r"\d+",
 
@@ -43,12 +46,6 @@ def raw_inputs(wildcards):
     from mbesreg.survey_files import resolve_files
 
     return {"raw": [str(f) for f in resolve_files(config["survey"]).files]}
-
-
-def raw_dir(wildcards):
-    if config["survey"]["source"] == "simulator":
-        return f"results/{wildcards.survey}/raw"
-    return None
 
 
 # --- pairs and predictions -----------------------------------------------------------------
@@ -134,6 +131,57 @@ def method_metrics_entries(wildcards):
     return metric_entries(wildcards.method)
 
 
+# --- tables and figures ---------------------------------------------------------------------
+def summary_entries(wildcards):
+    """(method, split, overlap, metrics, predictions) of every evaluated level."""
+    return [
+        [m, e["split"], float(e["overlap"]), e["metrics"], e["predictions"]]
+        for m in METHODS
+        for e in metric_entries(m)
+    ]
+
+
+def summary_inputs(wildcards):
+    entries = summary_entries(wildcards)
+    return {"metrics": [e[3] for e in entries], "predictions": [e[4] for e in entries]}
+
+
+EXAMPLE = config["figures"]["example_pair"]
+
+
+def example_pair_methods(wildcards):
+    """Method -> adapter, parameters, prediction file and model (learned) of the example."""
+    r = f"{EXAMPLE['overlap']:.1f}"
+    out = {}
+    for m in METHODS:
+        spec = config["methods"][m]
+        out[m] = {
+            "adapter": spec["adapter"],
+            "params": method_params(config, m),
+            "predictions": f"results/{SURVEY}/predictions/{m}/{EXAMPLE['split']}/overlap~{r}.parquet",
+            "model": model_of(m) if m in LEARNED else None,
+        }
+    return out
+
+
+def example_pair_inputs(wildcards):
+    r = f"{EXAMPLE['overlap']:.1f}"
+    base = f"results/{wildcards.survey}/pairs/{EXAMPLE['split']}/overlap~{r}"
+    methods = example_pair_methods(wildcards)
+    inputs = {
+        "pairs": f"{base}/pairs.parquet",
+        "clouds": f"{base}/clouds.zarr",
+        "predictions": [v["predictions"] for v in methods.values()],
+    }
+    models = [v["model"] for v in methods.values() if v["model"]]
+    if models:
+        inputs["models"] = models
+    return inputs
+
+
+FIGURES = ["consistency", "transformation", "correspondence", "example_pair", "trajectory"]
+
+
 # --- targets ---------------------------------------------------------------------------------
 def all_method_metrics(wildcards=None):
     return [f"results/{SURVEY}/metrics/{m}.parquet" for m in METHODS]
@@ -142,7 +190,6 @@ def all_method_metrics(wildcards=None):
 def final_outputs():
     return [
         *all_method_metrics(),
-        f"results/{SURVEY}/tables/summary.csv",
-        f"results/{SURVEY}/tables/summary.md",
-        f"results/{SURVEY}/tables/summary.tex",
+        *[f"results/{SURVEY}/tables/summary.{ext}" for ext in ("csv", "md", "tex")],
+        *[f"results/{SURVEY}/figures/{f}.{ext}" for f in FIGURES for ext in ("png", "pdf")],
     ]

@@ -11,6 +11,5 @@ rule build_cube:
         "../../envs/mbesreg.yaml"
     params:
         survey=config["survey"],
-        raw_dir=raw_dir,
     script:
         "../scripts/build_cube.py"

@@ -13,6 +13,5 @@ rule pairs:
         "../../envs/mbesreg.yaml"
     params:
         pairs=config["pairs"],
-        submaps_dir="results/{survey}/submaps",
     script:
         "../scripts/build_pairs.py"

@@ -1,11 +1,12 @@
 rule summary:
     input:
-        metrics=all_method_metrics,
+        unpack(summary_inputs),
     output:
         csv=report(
             "results/{survey}/tables/summary.csv",
             caption="../report/summary.rst",
             category="Tables",
+            labels={"table": "summary", "format": "csv"},
         ),
         md="results/{survey}/tables/summary.md",
         tex="results/{survey}/tables/summary.tex",
@@ -14,6 +15,7 @@ rule summary:
     conda:
         "../../envs/mbesreg.yaml"
     params:
+        entries=summary_entries,
         methods=METHODS,
     script:
         "../scripts/summary.py"

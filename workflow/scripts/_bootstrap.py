@@ -25,7 +25,7 @@ if str(_SRC) not in sys.path:
 def run(snakemake, fn) -> None:
     """Run ``fn()`` with the log set up; exit 1 with a clear message on failure."""
     log_path = Path(snakemake.log[0]) if snakemake.log else None
-    stream = open(log_path, "w", buffering=1) if log_path else sys.stderr  # noqa: SIM115
+    stream = open(log_path, "w", buffering=1) if log_path else sys.stderr
     sys.stdout = stream
     sys.stderr = stream
     logging.basicConfig(

@@ -1,12 +1,19 @@
 """Shim: read the survey's raw files into the ping cube (mbesreg.pipeline.build_cube)."""
 
+from typing import TYPE_CHECKING
+
 from _bootstrap import run
+
+if TYPE_CHECKING:
+    from snakemake.iocontainers import snakemake
 
 
 def main():
     from mbesreg.pipeline import build_cube
 
-    build_cube(snakemake.params.survey, snakemake.params.raw_dir, snakemake.output.cube)
+    survey = snakemake.params.survey
+    raw_dir = snakemake.input.raw if survey["source"] == "simulator" else None
+    build_cube(survey, raw_dir, snakemake.output.cube)
 
 
 run(snakemake, main)

@@ -1,13 +1,20 @@
 """Shim: build one (split, level) of pairs (mbesreg.pairs.build_pairs)."""
 
+from typing import TYPE_CHECKING
+
 from _bootstrap import run
+
+if TYPE_CHECKING:
+    from snakemake.iocontainers import snakemake
 
 
 def main():
+    from pathlib import Path
+
     from mbesreg.pairs import build_pairs, pair_config
 
     build_pairs(
-        snakemake.params.submaps_dir,
+        Path(snakemake.input.manifest).parent,
         snakemake.wildcards.split,
         float(snakemake.wildcards.overlap),
         snakemake.output.pairs,

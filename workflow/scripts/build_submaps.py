@@ -1,6 +1,11 @@
 """Shim: cut the cube into voxelised submaps (mbesreg.submaps.build_submaps)."""
 
+from typing import TYPE_CHECKING
+
 from _bootstrap import run
+
+if TYPE_CHECKING:
+    from snakemake.iocontainers import snakemake
 
 
 def main():

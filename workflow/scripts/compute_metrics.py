@@ -1,6 +1,11 @@
 """Shim: per-pair metrics of one (method, split, level) (mbesreg.pipeline.compute_metrics)."""
 
+from typing import TYPE_CHECKING
+
 from _bootstrap import run
+
+if TYPE_CHECKING:
+    from snakemake.iocontainers import snakemake
 
 
 def main():

@@ -1,6 +1,11 @@
 """Shim: concatenate a level's prediction shards (mbesreg.predict.gather_predictions)."""
 
+from typing import TYPE_CHECKING
+
 from _bootstrap import run
+
+if TYPE_CHECKING:
+    from snakemake.iocontainers import snakemake
 
 
 def main():

@@ -1,6 +1,11 @@
 """Shim: one method's metrics of every split and level in one file (mbesreg.pipeline)."""
 
+from typing import TYPE_CHECKING
+
 from _bootstrap import run
+
+if TYPE_CHECKING:
+    from snakemake.iocontainers import snakemake
 
 
 def main():

@@ -1,6 +1,11 @@
 """Shim: run one method over one shard of pairs (mbesreg.predict.run_shard)."""
 
+from typing import TYPE_CHECKING
+
 from _bootstrap import run
+
+if TYPE_CHECKING:
+    from snakemake.iocontainers import snakemake
 
 
 def main():

@@ -1,6 +1,11 @@
 """Shim: simulate the built-in survey (mbesreg.simulate.survey.simulate_survey)."""
 
+from typing import TYPE_CHECKING
+
 from _bootstrap import run
+
+if TYPE_CHECKING:
+    from snakemake.iocontainers import snakemake
 
 
 def main():

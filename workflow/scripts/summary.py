@@ -1,17 +1,22 @@
 """Shim: the summary tables of every method, split and level (mbesreg.tables)."""
 
+from typing import TYPE_CHECKING
+
 from _bootstrap import run
+
+if TYPE_CHECKING:
+    from snakemake.iocontainers import snakemake
 
 
 def main():
     from mbesreg.tables import write_summary
 
     write_summary(
-        list(snakemake.input.metrics),
-        snakemake.params.methods,
-        csv_path=snakemake.output.csv,
-        md_path=snakemake.output.md,
-        tex_path=snakemake.output.tex,
+        [tuple(e) for e in snakemake.params.entries],
+        snakemake.output.csv,
+        snakemake.output.md,
+        snakemake.output.tex,
+        methods=snakemake.params.methods,
     )
 
 

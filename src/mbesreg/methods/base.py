@@ -51,6 +51,9 @@ class MethodResult:
         iterations, fitness, inlier_rmse: as the library reports them (None if it does not).
         corr_src, corr_ref: for feature-based methods, the mutual-nearest-neighbour feature
             correspondences as int32 index arrays into the two clouds (for IR/FMR).
+        features_src, features_ref: instead of ``corr_*``, a feature method may return its
+            per-point descriptors (N, D); the runner then computes the mutual nearest
+            neighbours itself, outside the timed registration call, and drops the features.
         diagnostics: anything else worth keeping (JSON-serialisable values).
     """
 
@@ -61,6 +64,8 @@ class MethodResult:
     inlier_rmse: float | None = None
     corr_src: np.ndarray | None = None
     corr_ref: np.ndarray | None = None
+    features_src: np.ndarray | None = None
+    features_ref: np.ndarray | None = None
     diagnostics: dict = field(default_factory=dict)
 
     def __post_init__(self):
@@ -75,6 +80,20 @@ class MethodResult:
             self.corr_ref = np.asarray(self.corr_ref, dtype=np.int32).reshape(-1)
             if self.corr_src.shape != self.corr_ref.shape:
                 raise ValueError("corr_src and corr_ref must have the same length")
+        if (self.features_src is None) != (self.features_ref is None):
+            raise ValueError("features_src and features_ref come together")
+
+    def with_correspondences(self) -> MethodResult:
+        """Fill ``corr_*`` from the features (mutual nearest neighbours) and drop them."""
+        if self.corr_src is None and self.features_src is not None:
+            from ..metrics import mutual_nearest_neighbours
+
+            self.corr_src, self.corr_ref = mutual_nearest_neighbours(
+                np.asarray(self.features_src), np.asarray(self.features_ref)
+            )
+        self.features_src = None
+        self.features_ref = None
+        return self
 
 
 def protocol_success(T_ref_src_pred: np.ndarray, *, baseline: bool = False) -> bool:

@@ -78,22 +78,21 @@ def ransac_feature_matching(src, ref, f_src, f_ref, params, seed: int):
 
 
 def register(points_src, points_ref, params, *, threads=1, context=None) -> MethodResult:
-    """FPFH + RANSAC from scratch (no initial guess)."""
-    from ..metrics import mutual_nearest_neighbours
+    """FPFH + RANSAC from scratch (no initial guess).
 
+    Returns the descriptors; the runner derives the mutual-nearest-neighbour
+    correspondences for IR/FMR from them outside the timed call.
+    """
     src, f_src = compute_features(points_src, params)
     ref, f_ref = compute_features(points_ref, params)
     res = ransac_feature_matching(src, ref, f_src, f_ref, params, context.seed if context else 0)
-    corr_src, corr_ref = mutual_nearest_neighbours(
-        np.asarray(f_src.data).T, np.asarray(f_ref.data).T
-    )
     return MethodResult(
         T_ref_src_pred=np.asarray(res.transformation),
         status="ok" if len(res.correspondence_set) else "no_correspondences",
         iterations=int(params["ransac_iterations"]),
         fitness=float(res.fitness),
         inlier_rmse=float(res.inlier_rmse),
-        corr_src=corr_src,
-        corr_ref=corr_ref,
+        features_src=np.asarray(f_src.data).T,
+        features_ref=np.asarray(f_ref.data).T,
         diagnostics={"n_inliers": len(res.correspondence_set)},
     )

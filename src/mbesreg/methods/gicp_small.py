@@ -4,9 +4,12 @@ Same inputs as :mod:`mbesreg.methods.gicp` (no downsampling: the 7000-point clou
 they are), covariances from ``num_neighbors`` = 20 nearest neighbours, maximum
 correspondence distance 1.5 m, up to 2000 iterations. small_gicp takes (target, source):
 here target = ref and source = src, so its ``T_target_source`` is our ``T_ref_src``. Its
-convergence test is on the size of the last update, small_gicp's own defaults (0.1 deg and
-1 mm), not Open3D's relative fitness/RMSE change (which, on noisy bathymetry, rarely fires,
-so Open3D's GICP usually runs all 2000 iterations).
+convergence test is on the size of the last update, not Open3D's relative fitness/RMSE
+change. On these noisy clouds (0.5 m jitter) the Gauss-Newton updates keep oscillating at the
+~1 cm level as correspondences flicker across the 1.5 m cut-off (measured on the tiny
+config's pairs: the result after 20 iterations is within 1 cm of the result after 1600), so
+small_gicp's own defaults (0.1 deg, 1 mm) never fire and every pair would run 2000
+iterations; the defaults here stop at updates below 1e-3 rad and 1 cm instead.
 """
 
 from __future__ import annotations
@@ -19,8 +22,8 @@ DEFAULTS = {
     "max_correspondence_distance_m": 1.5,
     "max_iterations": 2000,
     "num_neighbors": 20,
-    "rotation_epsilon_rad": 1.7453292519943296e-3,
-    "translation_epsilon_m": 1e-3,
+    "rotation_epsilon_rad": 1e-3,
+    "translation_epsilon_m": 1e-2,
 }
 
 

@@ -1,0 +1,143 @@
+"""Config validation: schema errors name the key; semantic checks; defaults in sync."""
+
+from __future__ import annotations
+
+import dataclasses
+import subprocess
+import sys
+
+import pytest
+import yaml
+from support import ROOT
+
+from mbesreg.config import ConfigError, check_config, load_config, pair_splits, validate_schema
+from mbesreg.pairs import PairConfig
+from mbesreg.simulate.sonar import SonarConfig
+from mbesreg.simulate.terrain import TerrainConfig
+from mbesreg.simulate.vehicle import VehicleConfig
+
+DEFAULT = ROOT / "config" / "config.yaml"
+TINY = ROOT / "config" / "tiny.yaml"
+
+
+def _raw(path=DEFAULT):
+    return yaml.safe_load(path.read_text())
+
+
+@pytest.mark.parametrize("path", [DEFAULT, TINY])
+def test_shipped_configs_are_valid(path):
+    cfg = load_config(path)
+    assert cfg["pairs"]["overlaps"] == [0.2, 0.4, 0.6, 0.8, 1.0]
+    assert cfg["submaps"]["pings_per_submap"] == 100
+
+
+def test_misspelt_key_is_named():
+    raw = _raw()
+    raw["pairs"]["crop_kepe"] = 0.7
+    with pytest.raises(ConfigError, match=r"config key pairs: .*'crop_kepe' was unexpected"):
+        validate_schema(raw)
+
+
+def test_wrong_type_is_named():
+    raw = _raw()
+    raw["benchmark"]["shard_size"] = "twenty"
+    with pytest.raises(ConfigError, match=r"config key benchmark\.shard_size: 'twenty'"):
+        validate_schema(raw)
+
+
+def test_value_out_of_range_is_named():
+    raw = _raw()
+    raw["pairs"]["crop_keep"] = 1.5
+    with pytest.raises(ConfigError, match=r"config key pairs\.crop_keep: 1\.5"):
+        validate_schema(raw)
+    raw = _raw()
+    raw["pairs"]["overlaps"] = [0.3]
+    with pytest.raises(ConfigError, match=r"config key pairs\.overlaps\.0"):
+        validate_schema(raw)
+
+
+def test_unknown_method_parameter_is_named():
+    raw = _raw()
+    raw["methods"]["gicp"]["params"] = {"max_iteration": 10}
+    with pytest.raises(ConfigError, match=r"methods\.gicp\.params: .*max_iteration"):
+        check_config(validate_schema(raw))
+
+
+def test_method_parameter_type_is_checked():
+    raw = _raw()
+    raw["methods"]["fpfh"]["params"] = {"ransac_n": 3.5}
+    with pytest.raises(ConfigError, match=r"methods\.fpfh\.params\.ransac_n: expected int"):
+        check_config(validate_schema(raw))
+
+
+def test_unknown_adapter_is_named():
+    raw = _raw()
+    raw["methods"]["mine"] = {"adapter": "teaser"}
+    with pytest.raises(ConfigError, match=r"config key methods\.mine\.adapter: 'teaser'"):
+        validate_schema(raw)
+
+
+def test_survey_too_short_is_rejected():
+    raw = _raw()
+    raw["simulator"]["blocks"]["test"]["n_pings"] = 150
+    with pytest.raises(ConfigError, match=r"blocks\.test\.n_pings: 150 pings give 3 submaps"):
+        check_config(validate_schema(raw))
+
+
+def test_split_without_pings_is_rejected():
+    raw = _raw()
+    raw["benchmark"] = {"splits": ["val", "test"]}
+    raw["simulator"]["blocks"]["val"]["n_pings"] = 0
+    with pytest.raises(ConfigError, match="needs split"):
+        check_config(validate_schema(raw))
+
+
+def test_defaults_are_filled():
+    cfg = validate_schema({"survey": {"name": "x"}})
+    assert cfg["pairs"]["jitter_sigma_m"] == [0.5, 0.5, 0.2]
+    assert cfg["benchmark"]["pair_timeout_s"] == 300
+    assert cfg["survey"]["source"] == "simulator"
+
+
+def test_pair_splits_include_training_only_for_learned_methods():
+    cfg = load_config(TINY)
+    assert pair_splits(cfg) == {"test": [0.2, 0.4, 0.6, 0.8, 1.0]}
+
+
+@pytest.mark.parametrize(
+    ("section", "cls"),
+    [
+        ("procedural", TerrainConfig),
+        ("vehicle", VehicleConfig),
+        ("sonar", SonarConfig),
+    ],
+)
+def test_schema_defaults_match_the_simulator(section, cls):
+    cfg = validate_schema({"survey": {"name": "x"}, "simulator": {section: {}}})
+    filled = cfg["simulator"][section]
+    for f in dataclasses.fields(cls):
+        default = f.default
+        value = filled[f.name]
+        assert (list(default) if isinstance(default, tuple) else default) == value, f.name
+
+
+def test_schema_defaults_match_the_pair_config():
+    filled = validate_schema({"survey": {"name": "x"}})["pairs"]
+    for f in dataclasses.fields(PairConfig):
+        default = f.default
+        assert (list(default) if isinstance(default, tuple) else default) == filled[f.name]
+
+
+def test_snakemake_rejects_a_misspelt_key_at_parse_time(tmp_path):
+    raw = _raw(TINY)
+    raw["pairs"] = {"seeed": 1}
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(yaml.safe_dump(raw))
+    p = subprocess.run(
+        [sys.executable, "-m", "snakemake", "-n", "--cores", "1", "--configfile", str(bad),
+         "-d", str(tmp_path)],
+        cwd=ROOT, capture_output=True, text=True, check=False,
+    )  # fmt: skip
+    assert p.returncode != 0
+    assert "seeed" in p.stdout + p.stderr
+    assert not (tmp_path / "results").exists()

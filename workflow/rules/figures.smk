@@ -1,0 +1,69 @@
+rule summary_figure:
+    input:
+        summary="results/{survey}/tables/summary.csv",
+    output:
+        png=report(
+            "results/{survey}/figures/{figure}.png",
+            caption="../report/{figure}.rst",
+            category="Figures",
+            labels={"figure": "{figure}"},
+        ),
+        pdf="results/{survey}/figures/{figure}.pdf",
+    log:
+        "logs/summary_figure/{survey}/{figure}.log",
+    wildcard_constraints:
+        figure="consistency|transformation|correspondence",
+    conda:
+        "../../envs/mbesreg.yaml"
+    params:
+        methods=METHODS,
+        split=EVAL_SPLITS[-1],
+    script:
+        "../scripts/summary_figure.py"
+
+
+rule example_pair_figure:
+    input:
+        unpack(example_pair_inputs),
+    output:
+        png=report(
+            "results/{survey}/figures/example_pair.png",
+            caption="../report/example_pair.rst",
+            category="Figures",
+            labels={"figure": "example_pair"},
+        ),
+        pdf="results/{survey}/figures/example_pair.pdf",
+    log:
+        "logs/example_pair_figure/{survey}.log",
+    conda:
+        "../../envs/mbesreg.yaml"
+    threads: 1
+    params:
+        methods=example_pair_methods,
+        example=config["figures"]["example_pair"],
+        tsne_points=config["figures"]["tsne_points"],
+        seed=config["figures"]["seed"],
+        resolution_m=config["metrics"]["resolution_m"],
+    script:
+        "../scripts/example_pair_figure.py"
+
+
+rule trajectory_figure:
+    input:
+        cube="results/{survey}/cube/pings.zarr",
+    output:
+        png=report(
+            "results/{survey}/figures/trajectory.png",
+            caption="../report/trajectory.rst",
+            category="Figures",
+            labels={"figure": "trajectory"},
+        ),
+        pdf="results/{survey}/figures/trajectory.pdf",
+    log:
+        "logs/trajectory_figure/{survey}.log",
+    conda:
+        "../../envs/mbesreg.yaml"
+    params:
+        area_split=EVAL_SPLITS[-1],
+    script:
+        "../scripts/trajectory_figure.py"

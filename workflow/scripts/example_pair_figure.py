@@ -1,0 +1,28 @@
+"""Shim: the example-pair figure (mbesreg.pipeline.example_pair_figure)."""
+
+from typing import TYPE_CHECKING
+
+from _bootstrap import run
+
+if TYPE_CHECKING:
+    from snakemake.iocontainers import snakemake
+
+
+def main():
+    from mbesreg.pipeline import example_pair_figure
+
+    example_pair_figure(
+        snakemake.input.pairs,
+        snakemake.input.clouds,
+        snakemake.params.methods,
+        snakemake.output.png,
+        snakemake.output.pdf,
+        index=snakemake.params.example["index"],
+        tsne_points=snakemake.params.tsne_points,
+        seed=snakemake.params.seed,
+        resolution_m=snakemake.params.resolution_m,
+        threads=snakemake.threads,
+    )
+
+
+run(snakemake, main)
