@@ -737,7 +737,7 @@ class SurveyTrack:
 def survey_track(
     cube: Cube | str | Path,
     *,
-    every: int = 100,
+    every: int | None = None,
     area_split: str = "test",
     margin_m: float = 100.0,
     depth: str = "auto",
@@ -746,7 +746,8 @@ def survey_track(
 
     Args:
         cube: a :class:`~mbesreg.cube.Cube` or its path.
-        every: ping stride of the track (the authors plotted every 100th nav record).
+        every: ping stride of the track (the authors plotted every 100th nav record); None
+            picks a stride giving about 3000 plotted pings (every ping of a short survey).
         area_split: the split whose area is outlined (the test split, as the authors did).
         margin_m: margin around that split's bounding box (m; 100 m as the authors).
         depth: ``"vehicle"`` (``-nav z``), ``"seafloor"`` (mean sounding depth) or ``"auto"``
@@ -755,12 +756,14 @@ def survey_track(
     The area is the bounding box of the positions of **all** pings of ``area_split`` (nav,
     else the soundings' mean), enlarged by ``margin_m`` on each side.
     """
+    if not isinstance(cube, Cube):
+        cube = open_cube(cube)
+    if every is None:
+        every = max(1, cube.n_pings // 3000)
     if every < 1:
         raise ValueError(f"every must be >= 1, got {every}")
     if depth not in ("auto", "vehicle", "seafloor"):
         raise ValueError(f"depth must be auto, vehicle or seafloor, got {depth!r}")
-    if not isinstance(cube, Cube):
-        cube = open_cube(cube)
     track = ping_positions(cube, np.arange(0, cube.n_pings, every, dtype=np.int64))
     codes = cube.array("split")[track["ping"].to_numpy()]
     names = np.array(["none", *cube.attrs.get("split_names", ["train", "val", "test"])])
@@ -859,7 +862,7 @@ def write_trajectory_figure(
     png_path: str | Path,
     pdf_path: str | Path,
     *,
-    every: int = 100,
+    every: int | None = None,
     area_split: str = "test",
     margin_m: float = 100.0,
     depth: str = "auto",

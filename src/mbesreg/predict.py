@@ -119,7 +119,11 @@ class _Worker:
 
     @property
     def exitcode(self):
-        return self.proc.poll()
+        """The worker's exit code, waiting briefly for a dying worker to be reaped."""
+        try:
+            return self.proc.wait(5)
+        except subprocess.TimeoutExpired:
+            return None
 
     def kill(self):
         if self.proc.poll() is None:
@@ -294,16 +298,15 @@ def run_shard(
     finally:
         if worker is not None:
             worker.stop()
-    df = pd.DataFrame(rows, columns=list(PREDICTION_COLUMNS))
-    write_predictions(df, out_path)
-    return df
+    return write_predictions(pd.DataFrame(rows, columns=list(PREDICTION_COLUMNS)), out_path)
 
 
-def write_predictions(df: pd.DataFrame, out_path: str | Path) -> None:
-    """Write prediction rows with the fixed schema (atomic)."""
+def write_predictions(df: pd.DataFrame, out_path: str | Path) -> pd.DataFrame:
+    """Write prediction rows with the fixed schema (atomic); return them as written."""
     table = pa.Table.from_pandas(df, schema=PREDICTION_SCHEMA, preserve_index=False)
     with atomic_file(out_path) as tmp:
         pq.write_table(table, tmp)
+    return table.to_pandas()
 
 
 def gather_predictions(shard_paths: list[str | Path], out_path: str | Path) -> pd.DataFrame:

@@ -1,6 +1,7 @@
 # Shared set-up of the workflow: config validation, wildcard constraints and every input
 # function. All Python of the workflow lives here; rule files hold rules only.
 
+import json
 import math
 import re
 import sys
@@ -36,6 +37,15 @@ wildcard_constraints:
     ),
     method="|".join(re.escape(m) for m in METHODS),
     shard=r"\d+",
+
+
+def canonical(obj):
+    """A params value as canonical JSON (sorted keys): reordering keys in a YAML file does
+    not look like a change, so it reruns nothing."""
+    return json.dumps(obj, sort_keys=True)
+
+
+PAIR_PARAMS = canonical({k: v for k, v in config["pairs"].items() if k != "overlaps"})
 
 
 # --- raw data and cube ---------------------------------------------------------------------
@@ -85,11 +95,13 @@ def predict_inputs(wildcards):
 def method_spec(wildcards):
     """Adapter, resolved parameters and adapter code hash: a change reruns this method only."""
     spec = config["methods"][wildcards.method]
-    return {
-        "adapter": spec["adapter"],
-        "params": method_params(config, wildcards.method),
-        "code": adapter_source_hash(spec["adapter"]),
-    }
+    return canonical(
+        {
+            "adapter": spec["adapter"],
+            "params": method_params(config, wildcards.method),
+            "code": adapter_source_hash(spec["adapter"]),
+        }
+    )
 
 
 def gpu_of(wildcards):
@@ -147,6 +159,10 @@ def summary_inputs(wildcards):
 
 
 EXAMPLE = config["figures"]["example_pair"]
+
+
+def example_pair_spec(wildcards):
+    return canonical(example_pair_methods(wildcards))
 
 
 def example_pair_methods(wildcards):

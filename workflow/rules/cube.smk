@@ -10,6 +10,6 @@ rule build_cube:
     conda:
         "../../envs/mbesreg.yaml"
     params:
-        survey=config["survey"],
+        survey=canonical(config["survey"]),
     script:
         "../scripts/build_cube.py"

@@ -39,8 +39,8 @@ rule example_pair_figure:
         "../../envs/mbesreg.yaml"
     threads: 1
     params:
-        methods=example_pair_methods,
-        example=config["figures"]["example_pair"],
+        methods=example_pair_spec,
+        example_index=config["figures"]["example_pair"]["index"],
         tsne_points=config["figures"]["tsne_points"],
         seed=config["figures"]["seed"],
         resolution_m=config["metrics"]["resolution_m"],

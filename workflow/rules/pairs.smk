@@ -12,6 +12,6 @@ rule pairs:
     conda:
         "../../envs/mbesreg.yaml"
     params:
-        pairs=config["pairs"],
+        pairs=PAIR_PARAMS,
     script:
         "../scripts/build_pairs.py"

@@ -8,6 +8,6 @@ rule simulate_survey:
     conda:
         "../../envs/mbesreg.yaml"
     params:
-        simulator=config["simulator"],
+        simulator=canonical(config["simulator"]),
     script:
         "../scripts/simulate_survey.py"

@@ -11,6 +11,6 @@ checkpoint submaps:
     conda:
         "../../envs/mbesreg.yaml"
     params:
-        submaps=config["submaps"],
+        submaps=canonical(config["submaps"]),
     script:
         "../scripts/build_submaps.py"

@@ -9,9 +9,11 @@ if TYPE_CHECKING:
 
 
 def main():
+    import json
+
     from mbesreg.pipeline import build_cube
 
-    survey = snakemake.params.survey
+    survey = json.loads(snakemake.params.survey)
     raw_dir = snakemake.input.raw if survey["source"] == "simulator" else None
     build_cube(survey, raw_dir, snakemake.output.cube)
 

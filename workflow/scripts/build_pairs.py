@@ -9,6 +9,7 @@ if TYPE_CHECKING:
 
 
 def main():
+    import json
     from pathlib import Path
 
     from mbesreg.pairs import build_pairs, pair_config
@@ -19,7 +20,7 @@ def main():
         float(snakemake.wildcards.overlap),
         snakemake.output.pairs,
         snakemake.output.clouds,
-        pair_config(snakemake.params.pairs),
+        pair_config(json.loads(snakemake.params.pairs)),
     )
 
 

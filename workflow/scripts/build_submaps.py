@@ -9,9 +9,11 @@ if TYPE_CHECKING:
 
 
 def main():
+    import json
+
     from mbesreg.submaps import build_submaps
 
-    p = snakemake.params.submaps
+    p = json.loads(snakemake.params.submaps)
     build_submaps(
         snakemake.input.cube,
         snakemake.output.manifest,

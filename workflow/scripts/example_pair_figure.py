@@ -9,15 +9,17 @@ if TYPE_CHECKING:
 
 
 def main():
+    import json
+
     from mbesreg.pipeline import example_pair_figure
 
     example_pair_figure(
         snakemake.input.pairs,
         snakemake.input.clouds,
-        snakemake.params.methods,
+        json.loads(snakemake.params.methods),
         snakemake.output.png,
         snakemake.output.pdf,
-        index=snakemake.params.example["index"],
+        index=snakemake.params.example_index,
         tsne_points=snakemake.params.tsne_points,
         seed=snakemake.params.seed,
         resolution_m=snakemake.params.resolution_m,

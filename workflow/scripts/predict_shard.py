@@ -9,9 +9,11 @@ if TYPE_CHECKING:
 
 
 def main():
+    import json
+
     from mbesreg.predict import run_shard
 
-    spec = snakemake.params.spec
+    spec = json.loads(snakemake.params.spec)
     run_shard(
         snakemake.input.pairs,
         snakemake.input.clouds,

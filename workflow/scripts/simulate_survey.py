@@ -9,9 +9,11 @@ if TYPE_CHECKING:
 
 
 def main():
+    import json
+
     from mbesreg.simulate.survey import simulate_survey
 
-    simulate_survey(snakemake.params.simulator, snakemake.output.raw)
+    simulate_survey(json.loads(snakemake.params.simulator), snakemake.output.raw)
 
 
 run(snakemake, main)

@@ -1,0 +1,180 @@
+"""The Snakemake workflow: lint, formatting, DAG dry runs, a tiny end-to-end run and
+partial reruns.
+
+The end-to-end run uses config/tiny.yaml in a temporary working directory; it is the
+slowest test of the suite (about 2 minutes on 2 cores) and part of the default run.
+"""
+
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pandas as pd
+import pytest
+import yaml
+from support import ROOT
+
+from mbesreg.tables import read_summary
+
+SNAKEMAKE = [sys.executable, "-m", "snakemake"]
+SNAKEFILE = str(ROOT / "Snakefile")
+TINY = ROOT / "config" / "tiny.yaml"
+
+
+def _snakemake(*args, cwd=ROOT, check=True):
+    p = subprocess.run([*SNAKEMAKE, *args], cwd=cwd, capture_output=True, text=True,
+                       check=False)  # fmt: skip
+    if check and p.returncode != 0:
+        raise AssertionError(f"snakemake {' '.join(args)} failed:\n{p.stdout}\n{p.stderr}")
+    return p
+
+
+def _job_counts(output: str) -> dict[str, int]:
+    """The 'Job stats' table of a dry run as {rule: count}."""
+    m = re.search(r"Job stats:\njob\s+count\n[- ]+\n(.*?)\n\s*total\s+(\d+)", output, re.S)
+    if not m:
+        return {}
+    return {r: int(c) for r, c in re.findall(r"^(\S+)\s+(\d+)$", m.group(1), re.M)}
+
+
+def test_lint_is_clean():
+    p = _snakemake("--lint", "--cores", "1")
+    assert "Congratulations" in p.stdout + p.stderr
+
+
+def test_snakefmt_is_clean():
+    p = subprocess.run([sys.executable, "-m", "snakefmt", "--check", "."], cwd=ROOT,
+                       capture_output=True, text=True, check=False)  # fmt: skip
+    assert p.returncode == 0, p.stderr
+
+
+def test_ruff_is_clean():
+    for args in (["check", "."], ["format", "--check", "."]):
+        p = subprocess.run([sys.executable, "-m", "ruff", *args], cwd=ROOT,
+                           capture_output=True, text=True, check=False)  # fmt: skip
+        assert p.returncode == 0, p.stdout + p.stderr
+
+
+@pytest.mark.parametrize("config", ["config.yaml", "tiny.yaml"])
+def test_dag_dry_run(config, tmp_path):
+    p = _snakemake("-s", SNAKEFILE, "-d", str(tmp_path), "-n", "--cores", "2",
+                   "--configfile", str(ROOT / "config" / config))  # fmt: skip
+    jobs = _job_counts(p.stdout)
+    cfg = yaml.safe_load((ROOT / "config" / config).read_text())
+    n_methods = len(cfg["methods"])
+    assert jobs["simulate_survey"] == 1
+    assert jobs["build_cube"] == 1
+    assert jobs["submaps"] == 1
+    assert jobs["method_metrics"] == n_methods
+    assert jobs["summary"] == 1
+    assert jobs["summary_figure"] == 3
+    assert jobs["example_pair_figure"] == 1
+    assert jobs["trajectory_figure"] == 1
+    # before the submaps checkpoint has run, the per-level jobs are known; shards follow it
+    assert jobs["gather_predictions"] == 5 * n_methods
+    assert jobs["metrics"] == 5 * n_methods
+    assert not list(tmp_path.glob("results/*"))
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    work = tmp_path_factory.mktemp("tiny_run")
+    shutil.copy(TINY, work / "tiny.yaml")
+    _snakemake("-s", SNAKEFILE, "-d", str(work), "--cores", "2", "--configfile",
+               str(work / "tiny.yaml"))  # fmt: skip
+    return work
+
+
+def test_tiny_run_outputs(tiny_run):
+    res = tiny_run / "results" / "tiny-sim"
+    for stage in ("cube/pings.zarr", "submaps/manifest.parquet", "submaps/submaps.zarr"):
+        assert (res / stage).exists(), stage
+    for r in ("0.2", "0.4", "0.6", "0.8", "1.0"):
+        assert (res / "pairs" / "test" / f"overlap~{r}" / "pairs.parquet").is_file()
+    for f in ("consistency", "transformation", "correspondence", "example_pair", "trajectory"):
+        for ext in ("png", "pdf"):
+            path = res / "figures" / f"{f}.{ext}"
+            assert path.is_file() and path.stat().st_size > 10_000, path
+    for ext in ("csv", "md", "tex"):
+        assert (res / "tables" / f"summary.{ext}").is_file()
+    assert (tiny_run / "logs" / "summary" / "tiny-sim.log").is_file()
+    # the shards are temporary: only the gathered predictions remain
+    assert not list(res.glob("predictions/*/test/overlap~*/shard~*.parquet"))
+
+
+def test_tiny_run_summary_values(tiny_run):
+    cfg = yaml.safe_load(TINY.read_text())
+    summary = read_summary(tiny_run / "results" / "tiny-sim" / "tables" / "summary.csv")
+    assert len(summary) == len(cfg["methods"]) * 5
+    assert set(summary["method"]) == set(cfg["methods"])
+    for col in ("method", "split", "overlap", "effective_overlap", "n_pairs", "success_rate",
+                "recall", "recall_all", "rre_deg_mean", "rre_deg_rmse", "rte_m_mean",
+                "rte_m_rmse", "consistency", "predicted_overlap", "fmr", "ir",
+                "runtime_s_median"):  # fmt: skip
+        assert col in summary.columns, col
+    # 6 submaps in the tiny test split: 2, 3, 4, 5, 6 pairs at 0.2 .. 1.0
+    gt = summary[summary["method"] == "gt"].set_index("overlap")
+    assert gt.loc[[0.2, 0.4, 0.6, 0.8, 1.0], "n_pairs"].tolist() == [2, 3, 4, 5, 6]
+    assert np.allclose(gt["recall"], 1.0)
+    assert np.allclose(gt["rre_deg_mean"], 0.0, atol=1e-9)
+    assert np.allclose(gt["effective_overlap"], 0.5 * gt.index)
+    null = summary[summary["method"] == "null"]
+    assert np.allclose(null["success_rate"], 1.0)
+    # the null baseline is misaligned, the ground truth aligned: consistency tells them apart
+    assert (null.set_index("overlap")["consistency"] > gt["consistency"] + 0.5).all()
+    fpfh = summary[summary["method"] == "fpfh"]
+    assert fpfh["fmr"].notna().all()
+    assert summary[summary["method"] == "gicp"]["fmr"].isna().all()
+    gicp = summary[summary["method"] == "gicp"].set_index("overlap")
+    assert gicp.loc[1.0, "recall"] >= 0.5  # GICP aligns most full-overlap pairs
+
+
+def test_tiny_run_metrics_files(tiny_run):
+    m = pd.read_parquet(tiny_run / "results" / "tiny-sim" / "metrics" / "gicp.parquet")
+    assert len(m) == 20
+    for col in ("pair_id", "method", "split", "overlap", "success", "rre_deg", "rte_m",
+                "recalled", "consistency", "runtime_s", "status"):  # fmt: skip
+        assert col in m.columns, col
+
+
+def test_nothing_to_do_after_a_run(tiny_run):
+    p = _snakemake("-s", SNAKEFILE, "-d", str(tiny_run), "-n", "--cores", "2",
+                   "--configfile", str(tiny_run / "tiny.yaml"))  # fmt: skip
+    assert "Nothing to be done" in p.stdout + p.stderr
+
+
+def test_changing_one_method_reruns_only_that_method(tiny_run):
+    cfg = yaml.safe_load((tiny_run / "tiny.yaml").read_text())
+    cfg["methods"]["gicp"]["params"]["max_iterations"] = 50
+    changed = tiny_run / "changed.yaml"
+    changed.write_text(yaml.safe_dump(cfg))
+    p = _snakemake("-s", SNAKEFILE, "-d", str(tiny_run), "-n", "--cores", "2",
+                   "--configfile", str(changed))  # fmt: skip
+    jobs = _job_counts(p.stdout)
+    assert jobs["predict_shard"] == 5
+    assert jobs["gather_predictions"] == 5
+    assert jobs["metrics"] == 5
+    assert jobs["method_metrics"] == 1
+    assert jobs["summary"] == 1
+    assert jobs["summary_figure"] == 3
+    assert jobs["example_pair_figure"] == 1
+    for rule in ("simulate_survey", "build_cube", "submaps", "pairs", "trajectory_figure"):
+        assert rule not in jobs
+    shards = re.findall(r"predictions/(\w+)/test/overlap~[\d.]+/shard~0\.parquet", p.stdout)
+    assert set(shards) == {"gicp"}
+
+
+def test_forcing_one_method_by_target(tiny_run):
+    p = _snakemake("-s", SNAKEFILE, "-d", str(tiny_run), "-n", "--cores", "2",
+                   "--configfile", str(tiny_run / "tiny.yaml"), "--forcerun", "predict_shard",
+                   "--", "results/tiny-sim/metrics/fpfh.parquet")  # fmt: skip
+    jobs = _job_counts(p.stdout)
+    assert jobs["predict_shard"] == 5
+    assert jobs["method_metrics"] == 1
+    assert "summary" not in jobs
+    shards = re.findall(r"predictions/(\w+)/test/overlap~[\d.]+/shard~0\.parquet", p.stdout)
+    assert set(shards) == {"fpfh"}
