@@ -134,3 +134,6 @@ methods:
   gicp_small: {adapter: gicp_small}
   # FPFH + Open3D RANSAC: 50k iterations, n = 3, no early stop, 1.5 m.
   fpfh: {adapter: fpfh}
+  # FPFH correspondences + a 4-DoF RANSAC (yaw + translation: roll and pitch come from the
+  # INS), 2-point samples, early stop at 99.9 % confidence, refinement on the inliers.
+  fpfh_4dof: {adapter: fpfh_4dof}

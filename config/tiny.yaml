@@ -35,3 +35,4 @@ methods:
   gicp_small: {adapter: gicp_small}
   # 5,000 RANSAC iterations instead of 50,000: speed only
   fpfh: {adapter: fpfh, params: {ransac_iterations: 5000}}
+  fpfh_4dof: {adapter: fpfh_4dof}
