@@ -57,13 +57,25 @@ def build_cube(survey: dict, raw_dir: str | Path | None, output: str | Path):
 
 
 def compute_metrics(
-    pairs_path, clouds_path, predictions_path, out_path, *, resolution_m: float = 2.0
+    pairs_path,
+    clouds_path,
+    predictions_path,
+    out_path,
+    *,
+    resolution_m: float = 2.0,
+    distance_scale: float = 1.0,
 ) -> pd.DataFrame:
     """Per-pair metrics of one prediction file (protocol section 5)."""
     data = open_pairs(pairs_path, clouds_path)
     preds = pd.read_parquet(predictions_path)
     df = evaluate_predictions(
-        data.table, data.src[...], data.ref[...], preds, resolution=resolution_m, progress=True
+        data.table,
+        data.src[...],
+        data.ref[...],
+        preds,
+        resolution=resolution_m,
+        progress=True,
+        distance_scale=distance_scale,
     )
     with atomic_file(out_path) as tmp:
         df.to_parquet(tmp, index=False)

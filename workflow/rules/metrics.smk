@@ -11,6 +11,7 @@ rule metrics:
         "../../envs/mbesreg.yaml"
     params:
         resolution_m=config["metrics"]["resolution_m"],
+        distance_scale=config["metrics"]["distance_scale"],
     script:
         "../scripts/compute_metrics.py"
 

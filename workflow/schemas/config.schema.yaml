@@ -285,6 +285,13 @@ properties:
     default: {}
     properties:
       resolution_m: {type: number, exclusiveMinimum: 0, default: 2.0, description: "consistency grid = 2 voxel sizes"}
+      distance_scale:
+        type: number
+        exclusiveMinimum: 0
+        default: 1.0
+        description: >
+          scales the metrics' distance thresholds (recall's RTE < 10 m, IR/FMR's 2 m and
+          their 0-10 m sweep) for surveys at another scale than DotsonEast (1 = the paper)
 
   figures:
     type: object

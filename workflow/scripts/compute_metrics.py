@@ -17,6 +17,7 @@ def main():
         snakemake.input.predictions,
         snakemake.output[0],
         resolution_m=snakemake.params.resolution_m,
+        distance_scale=snakemake.params.distance_scale,
     )
 
 

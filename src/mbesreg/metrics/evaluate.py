@@ -90,6 +90,7 @@ def evaluate_pair(
     corr_src: np.ndarray | None = None,
     corr_ref: np.ndarray | None = None,
     resolution: float = DEFAULT_RESOLUTION_M,
+    distance_scale: float = 1.0,
 ) -> dict:
     """All per-pair metrics of one prediction (one row of the metrics table).
 
@@ -102,6 +103,8 @@ def evaluate_pair(
         corr_src, corr_ref: the method's feature correspondences (index arrays), or None for a
             method without features; empty arrays mean a feature method found no match.
         resolution: consistency grid cell size in metres (2 m in the benchmark).
+        distance_scale: scales the distance thresholds (recall's RTE < 10 m, IR/FMR's 2 m
+            and their sweeps) for surveys at another scale; 1 for the benchmark.
 
     Returns:
         dict keyed by :func:`metric_columns` ``(True)``, in that order (see the module
@@ -122,7 +125,7 @@ def evaluate_pair(
         "success": bool(success),
         "rre_deg": terr["rre_deg"],
         "rte_m": terr["rte_m"],
-        "recalled": is_recalled(terr["rre_deg"], terr["rte_m"]),
+        "recalled": is_recalled(terr["rre_deg"], terr["rte_m"], max_rte_m=10.0 * distance_scale),
         "consistency": cons["consistency"],
         "std_of_mean": cons["std_of_mean"],
         "std_of_points": cons["std_of_points"],
@@ -143,7 +146,9 @@ def evaluate_pair(
     if corr_src is None:
         row.update(dict.fromkeys(sweeps, np.nan))
     else:
-        fm = feature_match_metrics(src, ref, corr_src, corr_ref, T_gt)
+        fm = feature_match_metrics(
+            src, ref, corr_src, corr_ref, T_gt, distance_scale=distance_scale
+        )
         row["ir"] = fm["ir"]
         row["fmr"] = float(fm["fmr"])
         row.update({c: float(fm[c]) for c in sweeps})
@@ -164,6 +169,7 @@ def evaluate_predictions(
     predictions_df: pd.DataFrame,
     resolution: float = DEFAULT_RESOLUTION_M,
     progress: bool = True,
+    distance_scale: float = 1.0,
 ) -> pd.DataFrame:
     """Per-pair metrics of one method's predictions on a set of pairs.
 
@@ -176,6 +182,7 @@ def evaluate_predictions(
             (bool) and optionally ``corr_src`` / ``corr_ref`` (int index arrays or None).
         resolution: consistency grid cell size in metres.
         progress: show a tqdm progress bar.
+        distance_scale: passed to :func:`evaluate_pair`.
 
     Returns:
         DataFrame with one row per pair in ``pairs_df`` order: ``pair_id`` first, then
@@ -217,6 +224,7 @@ def evaluate_predictions(
             corr_src=_corr_of(pred, "corr_src"),
             corr_ref=_corr_of(pred, "corr_ref"),
             resolution=resolution,
+            distance_scale=distance_scale,
         )
         rows.append({"pair_id": pair_id, **row})
     columns = ["pair_id", *metric_columns(True)]

@@ -128,6 +128,8 @@ def feature_match_metrics(
     corr_src: np.ndarray,
     corr_ref: np.ndarray,
     T_ref_src_gt: np.ndarray,
+    *,
+    distance_scale: float = 1.0,
 ) -> dict:
     """IR, FMR and their sweeps for one pair's feature correspondences.
 
@@ -136,6 +138,9 @@ def feature_match_metrics(
         corr_src, corr_ref: equal-length integer index arrays, correspondence k pairs
             ``points_src[corr_src[k]]`` with ``points_ref[corr_ref[k]]``.
         T_ref_src_gt: the ground truth.
+        distance_scale: multiplies every distance threshold (2 m, the sweep's 0..10 m), for
+            surveys at another scale than DotsonEast's (e.g. 0.1 for a 10 m deep survey
+            voxelised at 0.1 m). Column names keep the nominal (unscaled) distances.
 
     Returns:
         dict with ``n_corr`` (int), ``ir`` (fraction with distance < 2 m), ``fmr`` (bool,
@@ -145,13 +150,13 @@ def feature_match_metrics(
     """
     dist = correspondence_distances(points_src, points_ref, corr_src, corr_ref, T_ref_src_gt)
     n = len(dist)
-    d_thr = np.asarray(IR_DISTANCES_M)
+    d_thr = np.asarray(IR_DISTANCES_M) * distance_scale
     if n:
         # count / n, as numpy's mean of a boolean array gives.
         ir_at = (dist[None, :] < d_thr[:, None]).sum(axis=1) / n
     else:
         ir_at = np.zeros(len(d_thr))
-    ir = float(np.count_nonzero(dist < FMR_DISTANCE_M) / n) if n else 0.0
+    ir = float(np.count_nonzero(dist < FMR_DISTANCE_M * distance_scale) / n) if n else 0.0
     out: dict = {"n_corr": n, "ir": ir, "fmr": bool(ir > FMR_RATIO)}
     for d, v in zip(IR_DISTANCES_M, ir_at, strict=True):
         out[ir_distance_column(d)] = float(v)
