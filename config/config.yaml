@@ -137,3 +137,10 @@ methods:
   # FPFH correspondences + a 4-DoF RANSAC (yaw + translation: roll and pitch come from the
   # INS), 2-point samples, early stop at 99.9 % confidence, refinement on the inliers.
   fpfh_4dof: {adapter: fpfh_4dof}
+  # Learned, in plain PyTorch, trained here on the train split (model selection on val).
+  # `tiny` profiles train in about a minute each on 2 CPU cores; `full` is the paper's
+  # architecture (config/paper.yaml). FCGF: ResUNetBN2C features + Open3D RANSAC (n = 4,
+  # 50k iterations). DGR: FCGF's features (frozen) + a 6-D inlier classifier + weighted
+  # Procrustes (safeguard RANSAC capped at 80k iterations), ICP refinement.
+  fcgf: {adapter: fcgf, train: {profile: tiny}}
+  dgr: {adapter: dgr, features_from: fcgf, train: {profile: tiny}}

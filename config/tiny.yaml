@@ -10,10 +10,17 @@ survey:
 simulator:
   seed: 0
   blocks:
-    # 200 pings -> 6 submaps -> 20 test pairs over the five levels
+    # 200 pings -> 6 submaps -> 2 + 4 + 6 = 12 test pairs over the three levels
     test: {n_pings: 200, origin_m: [0.0, 0.0], heading_deg: 90.0, line_length_m: 600.0}
-    train: {n_pings: 0}
-    val: {n_pings: 0}
+    # 240 pings -> 8 submaps -> 26 training pairs (levels 0.4-1.0)
+    train: {n_pings: 240, origin_m: [0.0, 1000.0], heading_deg: 90.0, line_length_m: 600.0}
+    # 160 pings -> 4 submaps -> 10 validation pairs
+    val: {n_pings: 160, origin_m: [800.0, 1000.0], heading_deg: 90.0, line_length_m: 600.0}
+
+pairs:
+  # three of the five levels, r = 0.2, 0.6, 1.0 (10, 30 and 50 % effective overlap), to
+  # stay well under 3 minutes; the default config runs all five
+  overlaps: [0.2, 0.6, 1.0]
 
 benchmark:
   splits: [test]
@@ -32,7 +39,12 @@ methods:
   icp_p2p: {adapter: icp, params: {estimation: point_to_point, max_iterations: 100}}
   icp_p2plane: {adapter: icp, params: {estimation: point_to_plane, max_iterations: 100}}
   gicp: {adapter: gicp, params: {max_iterations: 100}}
-  gicp_small: {adapter: gicp_small}
+  gicp_small: {adapter: gicp_small, params: {max_iterations: 100}}
   # 5,000 RANSAC iterations instead of 50,000: speed only
   fpfh: {adapter: fpfh, params: {ransac_iterations: 5000}}
   fpfh_4dof: {adapter: fpfh_4dof}
+  # the tiny training profiles, one epoch (the default config trains two)
+  fcgf: {adapter: fcgf, train: {profile: tiny, epochs: 1}, params: {ransac_iterations: 5000}}
+  # 5,000 safeguard RANSAC iterations instead of 80,000: speed only
+  dgr: {adapter: dgr, features_from: fcgf, train: {profile: tiny, epochs: 1},
+        params: {safeguard_iterations: 5000}}

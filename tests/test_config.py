@@ -24,10 +24,11 @@ def _raw(path=DEFAULT):
     return yaml.safe_load(path.read_text())
 
 
-@pytest.mark.parametrize("path", [DEFAULT, TINY])
+@pytest.mark.parametrize("path", [DEFAULT, TINY, ROOT / "config" / "real-r2sonic.yaml"])
 def test_shipped_configs_are_valid(path):
     cfg = load_config(path)
-    assert cfg["pairs"]["overlaps"] == [0.2, 0.4, 0.6, 0.8, 1.0]
+    levels = [0.2, 0.6, 1.0] if path == TINY else [0.2, 0.4, 0.6, 0.8, 1.0]
+    assert cfg["pairs"]["overlaps"] == levels
     assert cfg["submaps"]["pings_per_submap"] == 100
 
 
@@ -101,7 +102,30 @@ def test_defaults_are_filled():
 
 def test_pair_splits_include_training_only_for_learned_methods():
     cfg = load_config(TINY)
-    assert pair_splits(cfg) == {"test": [0.2, 0.4, 0.6, 0.8, 1.0]}
+    assert pair_splits(cfg) == {
+        "test": [0.2, 0.6, 1.0],
+        "train": [0.4, 0.6, 0.8, 1.0],
+        "val": [0.4, 0.6, 0.8, 1.0],
+    }
+    raw = _raw(TINY)
+    for m in ("fcgf", "dgr"):
+        del raw["methods"][m]
+    assert pair_splits(check_config(validate_schema(raw))) == {"test": [0.2, 0.6, 1.0]}
+
+
+def test_learned_method_checks():
+    raw = _raw(TINY)
+    raw["methods"]["fcgf"]["train"] = {"profile": "tiny", "epochz": 3}
+    with pytest.raises(ConfigError, match=r"methods\.fcgf\.train: .*epochz"):
+        check_config(validate_schema(raw))
+    raw = _raw(TINY)
+    raw["methods"]["dgr"]["features_from"] = "gicp"
+    with pytest.raises(ConfigError, match=r"methods\.dgr\.features_from: must name"):
+        check_config(validate_schema(raw))
+    raw = _raw(TINY)
+    raw["methods"]["gicp"]["weights"] = "x.pt"
+    with pytest.raises(ConfigError, match=r"methods\.gicp\.weights: only learned"):
+        check_config(validate_schema(raw))
 
 
 @pytest.mark.parametrize(

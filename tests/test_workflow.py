@@ -69,14 +69,13 @@ def test_dag_dry_run(config, tmp_path):
     assert jobs["simulate_survey"] == 1
     assert jobs["build_cube"] == 1
     assert jobs["submaps"] == 1
-    assert jobs["method_metrics"] == n_methods
+    assert jobs["metrics"] == n_methods  # one job per method, every level
     assert jobs["summary"] == 1
     assert jobs["summary_figure"] == 3
     assert jobs["example_pair_figure"] == 1
     assert jobs["trajectory_figure"] == 1
-    # before the submaps checkpoint has run, the per-level jobs are known; shards follow it
-    assert jobs["gather_predictions"] == 5 * n_methods
-    assert jobs["metrics"] == 5 * n_methods
+    # the prediction shards become known once the submaps checkpoint has run
+    assert "predict_shard" not in jobs
     assert not list(tmp_path.glob("results/*"))
 
 
@@ -93,8 +92,14 @@ def test_tiny_run_outputs(tiny_run):
     res = tiny_run / "results" / "tiny-sim"
     for stage in ("cube/pings.zarr", "submaps/manifest.parquet", "submaps/submaps.zarr"):
         assert (res / stage).exists(), stage
-    for r in ("0.2", "0.4", "0.6", "0.8", "1.0"):
+    for r in ("0.2", "0.6", "1.0"):  # the tiny config's three levels
         assert (res / "pairs" / "test" / f"overlap~{r}" / "pairs.parquet").is_file()
+    for split, levels in (("train", ("0.4", "0.6", "0.8", "1.0")), ("val", ("0.4", "1.0"))):
+        for r in levels:  # the learned methods' training and validation pairs
+            assert (res / "pairs" / split / f"overlap~{r}" / "pairs.parquet").is_file()
+    for m in ("fcgf", "dgr"):
+        for f in ("checkpoint.pt", "config.json", "train_log.csv", "train_log.png"):
+            assert (res / "models" / m / f).is_file(), (m, f)
     for f in ("consistency", "transformation", "correspondence", "example_pair", "trajectory"):
         for ext in ("png", "pdf"):
             path = res / "figures" / f"{f}.{ext}"
@@ -109,16 +114,16 @@ def test_tiny_run_outputs(tiny_run):
 def test_tiny_run_summary_values(tiny_run):
     cfg = yaml.safe_load(TINY.read_text())
     summary = read_summary(tiny_run / "results" / "tiny-sim" / "tables" / "summary.csv")
-    assert len(summary) == len(cfg["methods"]) * 5
+    assert len(summary) == len(cfg["methods"]) * 3
     assert set(summary["method"]) == set(cfg["methods"])
     for col in ("method", "split", "overlap", "effective_overlap", "n_pairs", "success_rate",
                 "recall", "recall_all", "rre_deg_mean", "rre_deg_rmse", "rte_m_mean",
                 "rte_m_rmse", "consistency", "predicted_overlap", "fmr", "ir",
                 "runtime_s_median"):  # fmt: skip
         assert col in summary.columns, col
-    # 6 submaps in the tiny test split: 2, 3, 4, 5, 6 pairs at 0.2 .. 1.0
+    # 6 submaps in the tiny test split: 2, 4, 6 pairs at 0.2, 0.6, 1.0
     gt = summary[summary["method"] == "gt"].set_index("overlap")
-    assert gt.loc[[0.2, 0.4, 0.6, 0.8, 1.0], "n_pairs"].tolist() == [2, 3, 4, 5, 6]
+    assert gt.loc[[0.2, 0.6, 1.0], "n_pairs"].tolist() == [2, 4, 6]
     assert np.allclose(gt["recall"], 1.0)
     assert np.allclose(gt["rre_deg_mean"], 0.0, atol=1e-9)
     assert np.allclose(gt["effective_overlap"], 0.5 * gt.index)
@@ -126,8 +131,8 @@ def test_tiny_run_summary_values(tiny_run):
     assert np.allclose(null["success_rate"], 1.0)
     # the null baseline is misaligned, the ground truth aligned: consistency tells them apart
     assert (null.set_index("overlap")["consistency"] > gt["consistency"] + 0.5).all()
-    fpfh = summary[summary["method"] == "fpfh"]
-    assert fpfh["fmr"].notna().all()
+    for m in ("fpfh", "fpfh_4dof", "fcgf", "dgr"):  # feature methods are scored on IR/FMR
+        assert summary[summary["method"] == m]["fmr"].notna().all(), m
     assert summary[summary["method"] == "gicp"]["fmr"].isna().all()
     gicp = summary[summary["method"] == "gicp"].set_index("overlap")
     assert gicp.loc[1.0, "recall"] >= 0.5  # GICP aligns most full-overlap pairs
@@ -135,7 +140,7 @@ def test_tiny_run_summary_values(tiny_run):
 
 def test_tiny_run_metrics_files(tiny_run):
     m = pd.read_parquet(tiny_run / "results" / "tiny-sim" / "metrics" / "gicp.parquet")
-    assert len(m) == 20
+    assert len(m) == 12
     for col in ("pair_id", "method", "split", "overlap", "success", "rre_deg", "rte_m",
                 "recalled", "consistency", "runtime_s", "status"):  # fmt: skip
         assert col in m.columns, col
@@ -155,14 +160,13 @@ def test_changing_one_method_reruns_only_that_method(tiny_run):
     p = _snakemake("-s", SNAKEFILE, "-d", str(tiny_run), "-n", "--cores", "2",
                    "--configfile", str(changed))  # fmt: skip
     jobs = _job_counts(p.stdout)
-    assert jobs["predict_shard"] == 5
-    assert jobs["gather_predictions"] == 5
-    assert jobs["metrics"] == 5
-    assert jobs["method_metrics"] == 1
+    assert jobs["predict_shard"] == 3
+    assert jobs["metrics"] == 1
     assert jobs["summary"] == 1
     assert jobs["summary_figure"] == 3
     assert jobs["example_pair_figure"] == 1
-    for rule in ("simulate_survey", "build_cube", "submaps", "pairs", "trajectory_figure"):
+    for rule in ("simulate_survey", "build_cube", "submaps", "pairs", "train_model",
+                 "trajectory_figure"):  # fmt: skip
         assert rule not in jobs
     shards = re.findall(r"predictions/(\w+)/test/overlap~[\d.]+/shard~0\.parquet", p.stdout)
     assert set(shards) == {"gicp"}
@@ -173,8 +177,8 @@ def test_forcing_one_method_by_target(tiny_run):
                    "--configfile", str(tiny_run / "tiny.yaml"), "--forcerun", "predict_shard",
                    "--", "results/tiny-sim/metrics/fpfh.parquet")  # fmt: skip
     jobs = _job_counts(p.stdout)
-    assert jobs["predict_shard"] == 5
-    assert jobs["method_metrics"] == 1
+    assert jobs["predict_shard"] == 3
+    assert jobs["metrics"] == 1
     assert "summary" not in jobs
     shards = re.findall(r"predictions/(\w+)/test/overlap~[\d.]+/shard~0\.parquet", p.stdout)
     assert set(shards) == {"fpfh"}

@@ -16,6 +16,7 @@ from pathlib import Path
 import yaml
 
 from .methods import ADAPTERS, resolve_params
+from .submaps import n_submaps_for
 
 __all__ = [
     "SCHEMA_PATH",
@@ -123,13 +124,12 @@ def check_config(config: dict) -> dict:
     for name, spec in methods.items():
         adapter = spec["adapter"]
         try:
-            resolved = resolve_params(adapter, spec.get("params"))
+            resolve_params(adapter, spec.get("params"))
         except ValueError as e:
             raise ConfigError(f"config key methods.{name}.params: {e}") from e
         defaults = resolve_params(adapter, {})
         for k, v in (spec.get("params") or {}).items():
             _check_type(name, k, v, defaults[k])
-        del resolved
         info = ADAPTERS[adapter]
         if not info.learned:
             for key in ("weights", "features_from"):
@@ -141,6 +141,15 @@ def check_config(config: dict) -> dict:
                 raise ConfigError(f"config key methods.{name}.train: {adapter} is not trained")
         if spec.get("weights") and not Path(spec["weights"]).exists():
             raise ConfigError(f"config key methods.{name}.weights: {spec['weights']} not found")
+        if spec.get("weights_sha256") and not spec.get("weights"):
+            raise ConfigError(f"config key methods.{name}.weights_sha256: no weights given")
+        if info.learned and not spec.get("weights"):
+            from .learned.train import resolve_params as resolve_train_params
+
+            try:
+                resolve_train_params(adapter, spec.get("train"))
+            except ValueError as e:
+                raise ConfigError(f"config key methods.{name}.train: {e}") from e
         if adapter == "dgr":
             src = spec.get("features_from")
             if not src or src not in methods or methods[src]["adapter"] != "fcgf":
@@ -161,11 +170,9 @@ def check_config(config: dict) -> dict:
                 f"{', '.join(missing)}, which the simulator does not survey"
             )
         ppm = config["submaps"]["pings_per_submap"]
-        k_max = max(round(5 * (1 - r)) for r in config["pairs"]["overlaps"])
-        for s in need:
+        for s, levels in pair_splits(config).items():
+            k_max = max(round(5 * (1 - r)) for r in levels)
             n = blocks[s]["n_pings"]
-            from .submaps import n_submaps_for
-
             n_sub = n_submaps_for(n, ppm, config["submaps"]["ping_step"])
             if n_sub <= k_max:
                 raise ConfigError(

@@ -19,7 +19,15 @@ from .metrics import evaluate_predictions
 from .pairs import open_pairs
 from .survey_files import resolve_files
 
-__all__ = ["build_cube", "collect_method_metrics", "compute_metrics", "example_pair_figure"]
+__all__ = [
+    "build_cube",
+    "collect_method_metrics",
+    "compute_method_metrics",
+    "compute_metrics",
+    "example_pair_figure",
+    "import_weights",
+    "train_model",
+]
 
 log = logging.getLogger(__name__)
 
@@ -80,6 +88,37 @@ def compute_metrics(
     with atomic_file(out_path) as tmp:
         df.to_parquet(tmp, index=False)
     return df
+
+
+def compute_method_metrics(
+    method: str,
+    entries: list[dict],
+    out_path,
+    *,
+    resolution_m: float = 2.0,
+    distance_scale: float = 1.0,
+) -> pd.DataFrame:
+    """Gather the prediction shards and score one method at every (split, level), in one job.
+
+    ``entries``: dicts with ``split``, ``overlap`` and the ``pairs``, ``clouds``,
+    ``predictions`` and ``metrics`` paths of each level, and optionally its prediction
+    ``shards`` (gathered into ``predictions`` first, in order). Each level's metrics go to
+    its ``metrics`` path, all of them (with the runtimes joined) to ``out_path``.
+    """
+    from .predict import gather_predictions
+
+    for e in entries:
+        if e.get("shards"):
+            gather_predictions(e["shards"], e["predictions"])
+        compute_metrics(
+            e["pairs"],
+            e["clouds"],
+            e["predictions"],
+            e["metrics"],
+            resolution_m=resolution_m,
+            distance_scale=distance_scale,
+        )
+    return collect_method_metrics(method, entries, out_path)
 
 
 def collect_method_metrics(method: str, entries: list[dict], out_path) -> pd.DataFrame:
@@ -150,3 +189,55 @@ def example_pair_figure(
         seed=seed,
         threads=threads,
     )
+
+
+def train_model(
+    adapter: str,
+    train_pairs: list,
+    val_pairs: list,
+    checkpoint_path,
+    params: dict | None,
+    *,
+    device: str = "auto",
+    seed: int = 0,
+    fcgf_checkpoint=None,
+    threads: int = 1,
+) -> dict:
+    """Train a learned method; its outputs go next to ``checkpoint_path``.
+
+    ``train_pairs`` and ``val_pairs`` are lists of (pairs.parquet, clouds.zarr) paths. The
+    folder also receives ``config.json``, ``train_log.csv`` and ``train_log.png``; an
+    interrupted run resumes from ``checkpoint.partial.pt`` there.
+    """
+    from .learned.train import train
+
+    out_dir = Path(checkpoint_path).parent
+    summary = train(
+        adapter,
+        train_pairs,
+        val_pairs,
+        out_dir,
+        params,
+        device=device,
+        seed=seed,
+        fcgf_checkpoint=fcgf_checkpoint,
+        threads=threads,
+    )
+    if Path(summary["checkpoint"]).resolve() != Path(checkpoint_path).resolve():
+        raise RuntimeError(f"training wrote {summary['checkpoint']}, not {checkpoint_path}")
+    return summary
+
+
+def import_weights(weights_path, checkpoint_path, sha256: str | None = None) -> None:
+    """Check user-supplied weights (ours or MinkowskiEngine's) and install them.
+
+    The file must load as an FCGF or DGR model (through the converter for MinkowskiEngine
+    checkpoints); with ``sha256`` its digest must match. It is then copied unchanged.
+    """
+    import shutil
+
+    from .learned.checkpoint import load_model
+
+    load_model(weights_path, "cpu", sha256=sha256)
+    with atomic_file(checkpoint_path) as tmp:
+        shutil.copyfile(weights_path, tmp)

@@ -26,6 +26,9 @@ EVAL_SPLITS = list(config["benchmark"]["splits"])
 OVERLAPS = [f"{r:.1f}" for r in config["pairs"]["overlaps"]]
 PAIR_LEVELS = {s: [f"{r:.1f}" for r in rs] for s, rs in pair_splits(config).items()}
 LEARNED = learned_methods(config)
+# learned methods trained here, and those given user weights instead
+TRAINED = [m for m in LEARNED if not config["methods"][m]["weights"]]
+IMPORTED = [m for m in LEARNED if config["methods"][m]["weights"]]
 
 
 wildcard_constraints:
@@ -64,25 +67,54 @@ def pairs_of(wildcards):
     return {"pairs": f"{base}/pairs.parquet", "clouds": f"{base}/clouds.zarr"}
 
 
-def n_pairs(wildcards):
+def n_pairs(survey, split, overlap):
     """Pairs of a (split, level), from the submaps checkpoint's manifest."""
-    manifest = checkpoints.submaps.get(survey=wildcards.survey).output.manifest
+    manifest = checkpoints.submaps.get(survey=survey).output.manifest
     splits = pd.read_parquet(manifest, columns=["split"])["split"]
-    return int((splits == wildcards.split).sum()) - index_step(float(wildcards.overlap))
+    return int((splits == split).sum()) - index_step(float(overlap))
 
 
-def prediction_shards(wildcards):
+def prediction_shards(survey, method, split, overlap):
+    """The shard files of one (method, split, level); known once the submaps exist."""
     size = config["benchmark"]["shard_size"]
-    n = max(math.ceil(n_pairs(wildcards) / size), 1)
-    base = (
-        f"results/{wildcards.survey}/predictions/{wildcards.method}/{wildcards.split}/"
-        f"overlap~{wildcards.overlap}"
-    )
-    return {"shards": [f"{base}/shard~{k}.parquet" for k in range(n)]}
+    n = max(math.ceil(n_pairs(survey, split, overlap) / size), 1)
+    base = f"results/{survey}/predictions/{method}/{split}/overlap~{overlap}"
+    return [f"{base}/shard~{k}.parquet" for k in range(n)]
 
 
 def model_of(method):
     return f"results/{SURVEY}/models/{method}/checkpoint.pt"
+
+
+def _pairs_at(survey, split, levels):
+    base = f"results/{survey}/pairs/{split}"
+    return [f"{base}/overlap~{r}/pairs.parquet" for r in levels], [
+        f"{base}/overlap~{r}/clouds.zarr" for r in levels
+    ]
+
+
+def train_inputs(wildcards):
+    """Training and validation pairs (and, for DGR, the FCGF whose features it uses)."""
+    tp, tc = _pairs_at(wildcards.survey, "train", PAIR_LEVELS.get("train", []))
+    vp, vc = _pairs_at(wildcards.survey, "val", PAIR_LEVELS.get("val", []))
+    inputs = {"train_pairs": tp, "train_clouds": tc, "val_pairs": vp, "val_clouds": vc}
+    spec = config["methods"][wildcards.method]
+    if spec["adapter"] == "dgr":
+        inputs["fcgf"] = model_of(spec["features_from"])
+    return inputs
+
+
+def train_spec(wildcards):
+    spec = config["methods"][wildcards.method]
+    return canonical({"adapter": spec["adapter"], "train": spec["train"]})
+
+
+def weights_of(wildcards):
+    return config["methods"][wildcards.method]["weights"]
+
+
+def weights_sha256_of(wildcards):
+    return config["methods"][wildcards.method]["weights_sha256"]
 
 
 def predict_inputs(wildcards):
@@ -108,39 +140,45 @@ def gpu_of(wildcards):
     return 1 if wildcards.method in LEARNED and config["benchmark"]["device"] != "cpu" else 0
 
 
+def metric_entries(method, survey=None):
+    """Every evaluated (split, level) of one method: its pairs, predictions and metrics."""
+    survey = survey or SURVEY
+    out = []
+    for s in EVAL_SPLITS:
+        for r in OVERLAPS:
+            base = f"results/{survey}/pairs/{s}/overlap~{r}"
+            out.append(
+                {
+                    "split": s,
+                    "overlap": r,
+                    "pairs": f"{base}/pairs.parquet",
+                    "clouds": f"{base}/clouds.zarr",
+                    "predictions": f"results/{survey}/predictions/{method}/{s}/overlap~{r}.parquet",
+                    "metrics": f"results/{survey}/metrics/{method}/{s}/overlap~{r}.parquet",
+                }
+            )
+    return out
+
+
+def metric_entries_with_shards(wildcards):
+    entries = metric_entries(wildcards.method, wildcards.survey)
+    for e in entries:
+        e["shards"] = prediction_shards(wildcards.survey, wildcards.method, e["split"],
+                                        e["overlap"])  # fmt: skip
+    return entries
+
+
 def metrics_inputs(wildcards):
-    inputs = pairs_of(wildcards)
-    inputs["predictions"] = (
-        f"results/{wildcards.survey}/predictions/{wildcards.method}/{wildcards.split}/"
-        f"overlap~{wildcards.overlap}.parquet"
-    )
-    return inputs
-
-
-def metric_entries(method):
-    """(split, level) metric and prediction files of one method."""
-    return [
-        {
-            "split": s,
-            "overlap": r,
-            "metrics": f"results/{SURVEY}/metrics/{method}/{s}/overlap~{r}.parquet",
-            "predictions": f"results/{SURVEY}/predictions/{method}/{s}/overlap~{r}.parquet",
-        }
-        for s in EVAL_SPLITS
-        for r in OVERLAPS
-    ]
-
-
-def method_metrics_inputs(wildcards):
-    entries = metric_entries(wildcards.method)
+    entries = metric_entries_with_shards(wildcards)
     return {
-        "metrics": [e["metrics"] for e in entries],
-        "predictions": [e["predictions"] for e in entries],
+        "pairs": [e["pairs"] for e in entries],
+        "clouds": [e["clouds"] for e in entries],
+        "shards": [s for e in entries for s in e["shards"]],
     }
 
 
-def method_metrics_entries(wildcards):
-    return metric_entries(wildcards.method)
+def metrics_entries(wildcards):
+    return canonical(metric_entries_with_shards(wildcards))
 
 
 # --- tables and figures ---------------------------------------------------------------------
@@ -200,6 +238,7 @@ FIGURES = ["consistency", "transformation", "correspondence", "example_pair", "t
 
 # --- targets ---------------------------------------------------------------------------------
 def all_method_metrics(wildcards=None):
+    """The one-file-per-method metrics (every level of the method)."""
     return [f"results/{SURVEY}/metrics/{m}.parquet" for m in METHODS]
 
 

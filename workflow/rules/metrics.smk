@@ -2,30 +2,26 @@ rule metrics:
     input:
         unpack(metrics_inputs),
     output:
-        "results/{survey}/metrics/{method}/{split}/overlap~{overlap}.parquet",
+        predictions=expand(
+            "results/{{survey}}/predictions/{{method}}/{split}/overlap~{overlap}.parquet",
+            split=EVAL_SPLITS,
+            overlap=OVERLAPS,
+        ),
+        levels=expand(
+            "results/{{survey}}/metrics/{{method}}/{split}/overlap~{overlap}.parquet",
+            split=EVAL_SPLITS,
+            overlap=OVERLAPS,
+        ),
+        method="results/{survey}/metrics/{method}.parquet",
     log:
-        "logs/metrics/{survey}/{method}/{split}/overlap~{overlap}.log",
+        "logs/metrics/{survey}/{method}.log",
     benchmark:
-        "results/{survey}/benchmarks/metrics/{method}/{split}/overlap~{overlap}.tsv"
+        "results/{survey}/benchmarks/metrics/{method}.tsv"
     conda:
         "../../envs/mbesreg.yaml"
     params:
+        entries=metrics_entries,
         resolution_m=config["metrics"]["resolution_m"],
         distance_scale=config["metrics"]["distance_scale"],
     script:
         "../scripts/compute_metrics.py"
-
-
-rule method_metrics:
-    input:
-        unpack(method_metrics_inputs),
-    output:
-        "results/{survey}/metrics/{method}.parquet",
-    log:
-        "logs/method_metrics/{survey}/{method}.log",
-    conda:
-        "../../envs/mbesreg.yaml"
-    params:
-        entries=method_metrics_entries,
-    script:
-        "../scripts/method_metrics.py"

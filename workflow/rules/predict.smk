@@ -21,16 +21,3 @@ rule predict_shard:
         device=config["benchmark"]["device"],
     script:
         "../scripts/predict_shard.py"
-
-
-rule gather_predictions:
-    input:
-        unpack(prediction_shards),
-    output:
-        "results/{survey}/predictions/{method}/{split}/overlap~{overlap}.parquet",
-    log:
-        "logs/gather_predictions/{survey}/{method}/{split}/overlap~{overlap}.log",
-    conda:
-        "../../envs/mbesreg.yaml"
-    script:
-        "../scripts/gather_predictions.py"

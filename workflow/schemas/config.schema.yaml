@@ -278,6 +278,12 @@ properties:
         minItems: 1
         uniqueItems: true
         default: [0.4, 0.6, 0.8, 1.0]
+        description: validation-pair levels (model selection)
+      seed:
+        type: integer
+        minimum: 0
+        default: 0
+        description: seed of the learned methods' initialisation and sampling
 
   metrics:
     type: object

@@ -1,4 +1,4 @@
-"""Shim: per-pair metrics of one (method, split, level) (mbesreg.pipeline.compute_metrics)."""
+"""Shim: per-pair metrics of one method, every level (mbesreg.pipeline.compute_method_metrics)."""
 
 from typing import TYPE_CHECKING
 
@@ -9,13 +9,14 @@ if TYPE_CHECKING:
 
 
 def main():
-    from mbesreg.pipeline import compute_metrics
+    import json
 
-    compute_metrics(
-        snakemake.input.pairs,
-        snakemake.input.clouds,
-        snakemake.input.predictions,
-        snakemake.output[0],
+    from mbesreg.pipeline import compute_method_metrics
+
+    compute_method_metrics(
+        snakemake.wildcards.method,
+        json.loads(snakemake.params.entries),
+        snakemake.output.method,
         resolution_m=snakemake.params.resolution_m,
         distance_scale=snakemake.params.distance_scale,
     )

@@ -68,21 +68,41 @@ def feature_sweep_columns() -> list[str]:
     )
 
 
+def _nearest_rows(queries: np.ndarray, data: np.ndarray, chunk: int) -> np.ndarray:
+    """Index of each query row's nearest data row (L2), exact, by blocks of BLAS products."""
+    n_data = (data * data).sum(axis=1)
+    minus_2_data_t = -2.0 * data.T
+    out = np.empty(len(queries), dtype=np.int64)
+    for a in range(0, len(queries), chunk):
+        # squared distances up to the per-query constant |q|^2, which argmin ignores
+        d = queries[a : a + chunk] @ minus_2_data_t
+        d += n_data
+        out[a : a + chunk] = np.argmin(d, axis=1)
+    return out
+
+
 def mutual_nearest_neighbours(
-    features_src: np.ndarray, features_ref: np.ndarray, *, workers: int = 1
+    features_src: np.ndarray,
+    features_ref: np.ndarray,
+    *,
+    workers: int = 1,
+    chunk: int = 2048,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Mutual nearest neighbours in feature space (L2), the methods' correspondences.
 
     For each reference descriptor i, j is its nearest source descriptor; the pair is kept if i
     is in turn j's nearest reference descriptor (the authors' rule; no ratio test, no
-    threshold). Ties between equidistant descriptors are broken by scipy's k-d tree.
+    threshold). Exact brute force in float64 by blocks of matrix products (7000 x 7000
+    33-D descriptors take ~0.5 s on one core; a k-d tree needs ~2 s in that dimension); ties between
+    equidistant descriptors go to the lowest index. Low-dimensional inputs (D <= 4) use a
+    k-d tree instead.
 
     Args:
         features_src: (N, D) source descriptors (row k describes source point k).
         features_ref: (M, D) reference descriptors.
-        workers: threads for the k-d tree queries (scipy's ``workers``; -1 = all cores). A k-d
-            tree is exact but slow in high dimension: about 2.5 s for 7000 x 7000 random 33-D
-            descriptors on one core (real FPFH, of lower intrinsic dimension, is faster).
+        workers: threads of the k-d tree path (scipy's ``workers``); the matrix products use
+            the BLAS threads.
+        chunk: rows per block of the brute-force path (memory: chunk x N float64).
 
     Returns:
         ``(idx_src, idx_ref)``: int32 index arrays into the two clouds, ordered by ``idx_ref``.
@@ -96,8 +116,12 @@ def mutual_nearest_neighbours(
         return empty, empty
     if not (np.isfinite(f_src).all() and np.isfinite(f_ref).all()):
         raise ValueError("features hold non-finite values")
-    _, j_of_i = cKDTree(f_src).query(f_ref, k=1, workers=workers)
-    _, i_of_j = cKDTree(f_ref).query(f_src, k=1, workers=workers)
+    if f_src.shape[1] <= 4:
+        _, j_of_i = cKDTree(f_src).query(f_ref, k=1, workers=workers)
+        _, i_of_j = cKDTree(f_ref).query(f_src, k=1, workers=workers)
+    else:
+        j_of_i = _nearest_rows(f_ref, f_src, chunk)
+        i_of_j = _nearest_rows(f_src, f_ref, chunk)
     idx_ref = np.flatnonzero(i_of_j[j_of_i] == np.arange(len(f_ref)))
     return j_of_i[idx_ref].astype(np.int32), idx_ref.astype(np.int32)
 

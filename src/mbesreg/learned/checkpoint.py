@@ -1,0 +1,195 @@
+"""Checkpoints of the learned methods: ours, and user-supplied MinkowskiEngine ones.
+
+Our format (``torch.save`` of a dict, written to a temporary name then renamed)::
+
+    {"format": "mbesreg.learned/1", "method": "fcgf" | "dgr", "profile": str,
+     "arch": {...},                 # rebuilds the modules (see ResUNet.arch, DGRModel.arch)
+     "model_state": state_dict,     # for DGR: keys "fcgf.*" and "inlier.*"
+     "optimizer": ..., "scheduler": ..., "epoch": int, "config": {...},
+     "rng_state": {...}, ...extra}
+
+It holds only tensors and plain Python values, so it loads with ``weights_only=True``.
+MinkowskiEngine FCGF/DGR checkpoints (``state_dict`` [+ ``state_dict_inlier``] and a pickled
+EasyDict ``config``) need full unpickling: :func:`load_model` falls back to it, mapping
+``easydict.EasyDict`` onto a plain dict subclass so that easydict need not be installed,
+then converts the weights with :mod:`mbesreg.learned.convert`. Unpickling runs code from
+the file: pass ``sha256=`` for user-supplied weights (checked before anything is loaded).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import pickle
+import types
+import uuid
+from pathlib import Path
+
+import torch
+from torch import nn
+
+__all__ = [
+    "CHECKPOINT_FORMAT",
+    "ChecksumError",
+    "load_checkpoint",
+    "load_model",
+    "model_from_payload",
+    "save_checkpoint",
+    "sha256_file",
+]
+
+CHECKPOINT_FORMAT = "mbesreg.learned/1"
+
+
+class ChecksumError(ValueError):
+    """A weights file does not have the expected sha256."""
+
+
+def sha256_file(path: str | Path) -> str:
+    """Hex sha256 of a file."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def save_checkpoint(
+    path: str | Path,
+    model: nn.Module,
+    *,
+    optimizer: torch.optim.Optimizer | None = None,
+    scheduler=None,
+    epoch: int | None = None,
+    config: dict | None = None,
+    rng_state: dict | None = None,
+    extra: dict | None = None,
+) -> Path:
+    """Write ``model`` (and optionally the training state) atomically to ``path``."""
+    path = Path(path)
+    payload = {
+        "format": CHECKPOINT_FORMAT,
+        "method": getattr(model, "method", "fcgf"),
+        "profile": getattr(model, "profile", "custom"),
+        "arch": model.arch,
+        "model_state": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+        "epoch": epoch,
+        "config": config or {},
+        "optimizer": optimizer.state_dict() if optimizer is not None else None,
+        "scheduler": scheduler.state_dict() if scheduler is not None else None,
+        "rng_state": rng_state,
+    }
+    payload.update(extra or {})
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex[:8]}")
+    try:
+        torch.save(payload, tmp)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path
+
+
+class _AttrDict(dict):
+    """Stand-in for ``easydict.EasyDict`` when unpickling MinkowskiEngine checkpoints."""
+
+    def __getattr__(self, name):
+        try:
+            return self[name]
+        except KeyError as e:
+            raise AttributeError(name) from e
+
+    def __setattr__(self, name, value):
+        self[name] = value
+
+    def __setstate__(self, state):
+        if isinstance(state, dict):
+            self.update(state)
+
+
+class _Unpickler(pickle.Unpickler):
+    def find_class(self, module, name):
+        if module.startswith("easydict") and name == "EasyDict":
+            return _AttrDict
+        return super().find_class(module, name)
+
+
+_pickle_module = types.ModuleType("mbesreg_me_pickle")
+_pickle_module.Unpickler = _Unpickler
+_pickle_module.load = lambda f, **kw: _Unpickler(f, **kw).load()
+_pickle_module.__dict__.update({"UnpicklingError": pickle.UnpicklingError})
+
+
+def load_checkpoint(path: str | Path, *, sha256: str | None = None) -> dict:
+    """Load a checkpoint dict on the CPU (ours or MinkowskiEngine's), checking ``sha256``."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"weights file not found: {path}")
+    if sha256 is not None:
+        actual = sha256_file(path)
+        if actual.lower() != sha256.strip().lower():
+            raise ChecksumError(
+                f"sha256 mismatch for weights file {path}: expected {sha256}, got {actual}"
+            )
+    try:
+        obj = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError:
+        # MinkowskiEngine checkpoints pickle their EasyDict/Namespace configs.
+        obj = torch.load(path, map_location="cpu", weights_only=False, pickle_module=_pickle_module)
+    if not isinstance(obj, dict):
+        raise ValueError(f"{path}: not a checkpoint dict (got {type(obj).__name__})")
+    return obj
+
+
+def model_from_payload(payload: dict, *, state_key: str = "model_state") -> nn.Module:
+    """Rebuild our model from a checkpoint dict of our format (weights from ``state_key``)."""
+    from .dgr import DGRModel
+    from .fcgf import ResUNet
+
+    method = payload["method"]
+    arch = payload["arch"]
+    if method == "fcgf":
+        model = ResUNet(**arch)
+        model.method = "fcgf"
+        model.profile = payload.get("profile", "custom")
+    elif method == "dgr":
+        model = DGRModel(
+            ResUNet(**arch["fcgf"]), ResUNet(**arch["inlier"]), payload.get("profile", "custom")
+        )
+    else:
+        raise ValueError(f"unknown method {method!r} in checkpoint")
+    model.load_state_dict(payload[state_key], strict=True)
+    return model
+
+
+def load_model(
+    path: str | Path, device: str | torch.device = "cpu", *, sha256: str | None = None
+) -> nn.Module:
+    """Load a model object (FCGF :class:`~mbesreg.learned.fcgf.ResUNet` or
+    :class:`~mbesreg.learned.dgr.DGRModel`) from our checkpoint or a MinkowskiEngine one.
+
+    Args:
+        path: the weights file.
+        device: where to put the model (``"cpu"``, ``"cuda"``, ``"auto"``).
+        sha256: expected hex digest; a mismatch raises :class:`ChecksumError` naming the file.
+
+    The model is returned in eval mode with ``method``, ``profile``, ``weights_path`` and
+    ``weights_sha256`` attributes.
+    """
+    from .convert import model_from_me_checkpoint
+
+    payload = load_checkpoint(path, sha256=sha256)
+    if payload.get("format") == CHECKPOINT_FORMAT:
+        model = model_from_payload(payload)
+    elif "state_dict" in payload:
+        model = model_from_me_checkpoint(payload)
+    else:
+        raise ValueError(f"{path}: neither an mbesreg nor a MinkowskiEngine FCGF/DGR checkpoint")
+    if str(device) == "auto":
+        device = "cuda" if torch.cuda.is_available() else "cpu"
+    model = model.to(torch.device(device))
+    model.eval()
+    model.weights_path = str(path)
+    model.weights_sha256 = sha256 or sha256_file(path)
+    return model

@@ -1,0 +1,146 @@
+"""FCGF + RANSAC adapter (Choy et al. 2019, as the paper ran it on MBES pairs).
+
+Features of both clouds from a trained FCGF (``context.model``, see
+:func:`mbesreg.learned.load_model`), computed per 1 m voxel; then Open3D's
+``registration_ransac_based_on_feature_matching`` on the voxels' representative points
+(source = ``points_src``, target = ``points_ref``): ``ransac_n = 4``, 50,000 iterations
+with confidence 1.0 (no early stop), inlier distance 1.5 m, checkers edge length 0.9 and
+distance 1.5 m, no mutual filter. Open3D's RNG is seeded from ``context.seed``.
+
+Correspondences for IR/FMR: each input point gets its voxel's feature, and
+``corr_src``/``corr_ref`` are the mutual nearest neighbours of those per-point features
+(indices into the input clouds). Status ``"ok"`` when RANSAC returned correspondences, else
+``"no_correspondences"`` (Open3D then returns identity; the runner's success rule applies).
+
+``threads`` sets ``torch.set_num_threads`` for the call (restored afterwards); Open3D's
+RANSAC uses its OpenMP threads (``OMP_NUM_THREADS`` at start-up). Measured on the shared
+2-core build machine: more than one torch thread pays off only when the cores are otherwise
+idle; with another process on the second core the many small sparse-convolution ops of a
+forward pass ran 10-100x slower at 2 threads (OpenMP barriers), so the default of 1 is safe.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import torch
+
+from mbesreg.methods.base import MethodContext, MethodResult
+
+__all__ = ["DEFAULTS", "DEFAULT_PARAMS", "features", "load_model", "register"]
+
+#: Registration parameters and their defaults (the paper's).
+DEFAULT_PARAMS: dict = {
+    "voxel_size_m": 1.0,
+    "ransac_n": 4,
+    "ransac_iterations": 50_000,
+    "ransac_confidence": 1.0,
+    "ransac_distance_m": 1.5,
+    "checker_edge_length": 0.9,
+    "checker_distance_m": 1.5,
+    "mutual_filter": False,
+}
+
+
+#: The adapter interface's name for the defaults (:func:`mbesreg.methods.resolve_params`).
+DEFAULTS = DEFAULT_PARAMS
+
+
+def _resolve(params: dict | None) -> dict:
+    p = {**DEFAULT_PARAMS, **(params or {})}
+    unknown = sorted(set(p) - set(DEFAULT_PARAMS))
+    if unknown:
+        raise ValueError(f"unknown fcgf parameters: {unknown}")
+    return p
+
+
+def _fcgf_model(context: MethodContext | None):
+    from mbesreg.learned.dgr import DGRModel
+    from mbesreg.learned.fcgf import ResUNet
+
+    model = context.model if context is not None else None
+    if isinstance(model, DGRModel):
+        return model.fcgf
+    if not isinstance(model, ResUNet):
+        raise TypeError("fcgf needs context.model = an FCGF model from mbesreg.learned.load_model")
+    return model
+
+
+def register(
+    points_src: np.ndarray,
+    points_ref: np.ndarray,
+    params: dict | None,
+    *,
+    threads: int = 1,
+    context: MethodContext | None = None,
+) -> MethodResult:
+    """Register ``points_src`` onto ``points_ref`` ((N, 3) metres, pair frame) with FCGF."""
+    from mbesreg.learned.fcgf import extract_features
+    from mbesreg.learned.ransac import ransac_on_feature_matching, seed_open3d
+
+    p = _resolve(params)
+    model = _fcgf_model(context)
+    seed = context.seed if context is not None else 0
+    prev_threads = torch.get_num_threads()
+    torch.set_num_threads(max(1, int(threads)))
+    try:
+        t0 = time.perf_counter()
+        vox_src, f_src = extract_features(model, points_src, p["voxel_size_m"])
+        vox_ref, f_ref = extract_features(model, points_ref, p["voxel_size_m"])
+        f_src = f_src.float().cpu().numpy()
+        f_ref = f_ref.float().cpu().numpy()
+        t1 = time.perf_counter()
+        seed_open3d(seed)
+        res = ransac_on_feature_matching(
+            vox_src.points,
+            vox_ref.points,
+            f_src,
+            f_ref,
+            distance_m=p["ransac_distance_m"],
+            ransac_n=p["ransac_n"],
+            iterations=p["ransac_iterations"],
+            confidence=p["ransac_confidence"],
+            checker_edge_length=p["checker_edge_length"],
+            checker_distance_m=p["checker_distance_m"],
+            mutual_filter=p["mutual_filter"],
+        )
+        t2 = time.perf_counter()
+    finally:
+        torch.set_num_threads(prev_threads)
+    n_corr = len(res.correspondences)
+    return MethodResult(
+        T_ref_src_pred=res.T_ref_src,
+        status="ok" if n_corr > 0 else "no_correspondences",
+        iterations=int(p["ransac_iterations"]) if p["ransac_confidence"] >= 1.0 else None,
+        fitness=res.fitness,
+        inlier_rmse=res.inlier_rmse,
+        # per-point features: the runner derives the mutual-NN correspondences (IR/FMR)
+        # from them outside the timed registration call
+        features_src=f_src[vox_src.inverse],
+        features_ref=f_ref[vox_ref.inverse],
+        diagnostics={
+            "n_voxels_src": len(vox_src),
+            "n_voxels_ref": len(vox_ref),
+            "n_ransac_correspondences": n_corr,
+            "model_profile": getattr(model, "profile", "custom"),
+            "seconds_features": round(t1 - t0, 4),
+            "seconds_ransac": round(t2 - t1, 4),
+        },
+    )
+
+
+def load_model(path, params: dict | None = None, device: str = "auto"):
+    """The trained model for :func:`register` (the workflow's worker calls this once)."""
+    from mbesreg.learned.checkpoint import load_model as _load
+
+    return _load(path, device)
+
+
+def features(points: np.ndarray, params: dict | None, context: MethodContext | None = None):
+    """(N, 32) per-point FCGF descriptors (each point carries its voxel's), for figures."""
+    from mbesreg.learned.fcgf import extract_features
+
+    p = {**DEFAULTS, **(params or {})}
+    vox, f = extract_features(_fcgf_model(context), points, p["voxel_size_m"])
+    return f.float().cpu().numpy()[vox.inverse]

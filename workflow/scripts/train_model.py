@@ -1,0 +1,31 @@
+"""Shim: train one learned method (mbesreg.pipeline.train_model)."""
+
+from typing import TYPE_CHECKING
+
+from _bootstrap import run
+
+if TYPE_CHECKING:
+    from snakemake.iocontainers import snakemake
+
+
+def main():
+    import json
+
+    from mbesreg.pipeline import train_model
+
+    spec = json.loads(snakemake.params.spec)
+    i = snakemake.input
+    train_model(
+        spec["adapter"],
+        list(zip(i.train_pairs, i.train_clouds, strict=True)),
+        list(zip(i.val_pairs, i.val_clouds, strict=True)),
+        snakemake.output.model,
+        spec["train"],
+        device=snakemake.params.device,
+        seed=snakemake.params.seed,
+        fcgf_checkpoint=i.get("fcgf"),
+        threads=snakemake.threads,
+    )
+
+
+run(snakemake, main)
