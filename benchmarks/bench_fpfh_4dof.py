@@ -39,50 +39,16 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from mbesreg.cube import write_cube  # noqa: E402
-from mbesreg.io import get_reader  # noqa: E402
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _common import make_pairs  # noqa: E402
+
 from mbesreg.methods import MethodContext, fpfh, fpfh_4dof, protocol_success  # noqa: E402
 from mbesreg.metrics import is_recalled, transformation_errors  # noqa: E402
-from mbesreg.pairs import build_pairs, open_pairs  # noqa: E402
-from mbesreg.simulate.survey import simulate_survey  # noqa: E402
-from mbesreg.submaps import build_submaps  # noqa: E402
-from mbesreg.survey_files import resolve_files  # noqa: E402
 
 SPEEDUP_TARGET = 10.0
 OVERLAP = 0.8
 METHODS = {"fpfh": fpfh, "fpfh_4dof": fpfh_4dof}
-
-
-def make_pairs(directory: Path, n_pairs: int):
-    """Simulate a survey whose test split gives ``n_pairs`` pairs at overlap 0.8; open them.
-
-    ``100 + 20 n`` pings make ``n + 1`` submaps (100 pings, step 20), hence n pairs at index
-    step 1; at least 300 pings (10 pairs) are simulated.
-    """
-    n_pings = max(300, 100 + 20 * n_pairs)
-    raw = directory / "raw"
-    simulate_survey(
-        {
-            "seed": 1,
-            "blocks": {"test": {"n_pings": n_pings, "origin_m": [0, 0], "line_length_m": 1000}},
-        },
-        raw,
-        progress=False,
-    )
-    sf = resolve_files({"source": "simulator"}, raw)
-    cube = directory / "cube.zarr"
-    write_cube(
-        cube,
-        sf.files,
-        get_reader("xyz", n_beams=400, epsg=32712),
-        survey="bench",
-        split_of_file=lambda f: sf.split_of[str(f)],
-        progress=False,
-    )
-    build_submaps(cube, directory / "manifest.parquet", directory / "submaps.zarr", progress=False)
-    pairs_path, clouds_path = directory / "pairs.parquet", directory / "clouds.zarr"
-    build_pairs(directory, "test", OVERLAP, pairs_path, clouds_path, progress=False)
-    return open_pairs(pairs_path, clouds_path)
 
 
 def _stage_times_s(src: np.ndarray, ref: np.ndarray, seed: int) -> dict:
@@ -114,7 +80,7 @@ def run(n_pairs: int = 10, *, verbose: bool = False) -> list[dict]:
     """
     rows = []
     with tempfile.TemporaryDirectory(prefix="bench_fpfh_4dof_") as tmp:
-        pairs = make_pairs(Path(tmp), n_pairs)
+        pairs = make_pairs(Path(tmp), n_pairs, OVERLAP)
         n = min(n_pairs, len(pairs))
         for j in range(n):
             src = np.asarray(pairs.src[j], dtype=np.float64)

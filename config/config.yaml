@@ -50,8 +50,8 @@ simulator:
     # 700 pings -> 31 submaps -> 118 training pairs (levels 0.4-1.0)
     train: {n_pings: 700, origin_m: [0.0, 0.0], heading_deg: 90.0, line_length_m: 400.0,
             line_spacing_m: 250.0}
-    # 340 pings -> 13 submaps -> 55 test pairs over the five levels
-    test: {n_pings: 340, origin_m: [0.0, 1500.0], heading_deg: 90.0, line_length_m: 600.0,
+    # 280 pings -> 10 submaps -> 40 test pairs over the five levels (6, 7, 8, 9, 10)
+    test: {n_pings: 280, origin_m: [0.0, 1500.0], heading_deg: 90.0, line_length_m: 600.0,
            line_spacing_m: 250.0}
     # 200 pings -> 6 submaps -> 18 validation pairs (model selection of learned methods)
     val: {n_pings: 200, origin_m: [1200.0, 1500.0], heading_deg: 90.0, line_length_m: 600.0,
@@ -92,7 +92,7 @@ benchmark:
   # Splits the methods are evaluated on.
   splits: [test]
   # Pairs per prediction job (jobs run in parallel over --cores).
-  shard_size: 20
+  shard_size: 10
   # A pair running longer is stopped and recorded as "timeout".
   pair_timeout_s: 300
   # Learned methods: auto (CUDA when available), cpu or cuda.

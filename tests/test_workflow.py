@@ -182,3 +182,13 @@ def test_forcing_one_method_by_target(tiny_run):
     assert "summary" not in jobs
     shards = re.findall(r"predictions/(\w+)/test/overlap~[\d.]+/shard~0\.parquet", p.stdout)
     assert set(shards) == {"fpfh"}
+
+
+def test_snakemake_report(tiny_run):
+    report = tiny_run / "report.html"
+    _snakemake("-s", SNAKEFILE, "-d", str(tiny_run), "--cores", "1", "--configfile",
+               str(tiny_run / "tiny.yaml"), "--report", str(report))  # fmt: skip
+    html = report.read_text(errors="replace")
+    assert report.stat().st_size > 100_000  # the figures are embedded
+    for caption in ("Consistency", "summary", "trajectory"):
+        assert caption.lower() in html.lower(), caption

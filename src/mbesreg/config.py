@@ -179,6 +179,13 @@ def check_config(config: dict) -> dict:
                     f"config key simulator.blocks.{s}.n_pings: {n} pings give {n_sub} "
                     f"submaps; the overlap levels need at least {k_max + 1}"
                 )
+    elif survey["source"] == "dotson":
+        root = survey.get("dotson_root")
+        if not root or not Path(root).is_dir():
+            raise ConfigError(
+                f"config key survey.dotson_root: source 'dotson' needs the released "
+                f"DotsonEast folder (got {root!r}, which is not a folder)"
+            )
     else:
         if not survey.get("files"):
             raise ConfigError("config key survey.files: source 'files' needs raw files")

@@ -872,3 +872,65 @@ def write_trajectory_figure(
         cube_path, every=every, area_split=area_split, margin_m=margin_m, depth=depth
     )
     save_figure(plot_trajectory(track), png_path, pdf_path)
+
+
+def submap_track(
+    manifest: pd.DataFrame | str | Path,
+    *,
+    area_split: str = "test",
+    margin_m: float = 100.0,
+    crs: str | None = None,
+    survey: str = "",
+) -> SurveyTrack:
+    """The survey track from the submaps' origins, for surveys without a ping cube (the
+    released DotsonEast patches): one point per submap at the mean of its soundings,
+    coloured by seafloor depth; the area of ``area_split``'s submaps +- ``margin_m``."""
+    m = manifest if isinstance(manifest, pd.DataFrame) else pd.read_parquet(manifest)
+    m = m.sort_values("ping_start")
+    track = pd.DataFrame(
+        {
+            "ping": m["ping_start"].to_numpy(),
+            "x": m["origin_x"].to_numpy(),
+            "y": m["origin_y"].to_numpy(),
+            "position_from_nav": False,
+            "vehicle_depth": np.nan,
+            "seafloor_depth": -m["origin_z"].to_numpy(),
+            "split": m["split"].to_numpy(),
+        }
+    )
+    track["depth"] = track["seafloor_depth"]
+    sel = m[m["split"] == area_split]
+    area = None
+    if len(sel):
+        area = (
+            float(sel["min_x"].min()) - margin_m,
+            float(sel["max_x"].max()) + margin_m,
+            float(sel["min_y"].min()) - margin_m,
+            float(sel["max_y"].max()) + margin_m,
+        )
+    step = int(np.median(np.diff(m["ping_start"]))) if len(m) > 1 else 1
+    return SurveyTrack(
+        survey=survey,
+        track=track,
+        depth_source="seafloor",
+        area=area,
+        area_split=area_split,
+        margin_m=float(margin_m),
+        every=max(step, 1),
+        crs=crs,
+    )
+
+
+def write_submap_trajectory_figure(
+    manifest_path: str | Path,
+    png_path: str | Path,
+    pdf_path: str | Path,
+    *,
+    area_split: str = "test",
+    crs: str | None = None,
+    survey: str = "",
+) -> None:
+    """:func:`submap_track` of a manifest, drawn by :func:`plot_trajectory`."""
+    track = submap_track(manifest_path, area_split=area_split, crs=crs, survey=survey)
+    save_figure(plot_trajectory(track), png_path, pdf_path)
+

@@ -31,6 +31,7 @@ from .cube import SPLIT_NAMES, open_cube
 
 __all__ = [
     "SubmapStore",
+    "SubmapWriter",
     "build_submaps",
     "n_submaps_for",
     "open_submaps",
@@ -123,6 +124,106 @@ def open_submaps(directory: str | Path) -> SubmapStore:
     )
 
 
+class SubmapWriter:
+    """Writes ``submaps.zarr`` and ``manifest.parquet``, one submap at a time (streaming).
+
+    ``add`` takes a submap's raw soundings (absolute, float64, z up), voxelises them
+    relative to their mean (the submap's origin) and records the manifest row; ``close``
+    writes the arrays, the attributes and the manifest. Used as a context manager, both
+    outputs are written atomically: nothing is left behind if anything fails.
+    """
+
+    #: Points kept in memory before they are appended to the store.
+    FLUSH_POINTS = 1 << 20
+
+    def __init__(self, manifest_path, store_path, *, voxel_size: float, progress_total: int = 0,
+                 progress: bool = True, desc: str = "submaps"):  # fmt: skip
+        self.manifest_path = Path(manifest_path)
+        self.store_path = Path(store_path)
+        self.voxel_size = float(voxel_size)
+        self.rows: list[dict] = []
+        self._buf: list[np.ndarray] = []
+        self._n_buf = 0
+        self._origins: list[np.ndarray] = []
+        self._counts: list[int] = [0]
+        self._n_sound: list[int] = []
+        self._bar = tqdm(total=progress_total, desc=desc, unit="submap", disable=not progress)
+        self.attrs: dict = {}
+
+    def __enter__(self) -> SubmapWriter:
+        self._store_ctx = atomic_dir(self.store_path)
+        tmp = self._store_ctx.__enter__()
+        self._group = zarr.open_group(tmp, mode="w", zarr_format=3)
+        self._points = self._group.create_array(
+            "points", shape=(0, 3), dtype="f4", chunks=(1 << 18, 3), compressors=[_ZSTD],
+            dimension_names=["point", "xyz"],
+        )  # fmt: skip
+        return self
+
+    def add(self, raw: np.ndarray, **row) -> dict:
+        """Add one submap from its raw (M, 3) soundings; ``row`` holds its other columns."""
+        origin = raw.mean(axis=0)
+        vox = voxel_downsample(raw - origin, self.voxel_size)
+        self._buf.append(vox.astype(np.float32))
+        self._n_buf += vox.shape[0]
+        self._origins.append(origin)
+        self._counts.append(self._counts[-1] + vox.shape[0])
+        self._n_sound.append(int(raw.shape[0]))
+        lo, hi = raw.min(axis=0), raw.max(axis=0)
+        full = {
+            "submap_id": len(self.rows),
+            "split": row.pop("split"),
+            "index_in_split": row.pop("index_in_split"),
+            "ping_start": int(row.pop("ping_start")),
+            "ping_end": int(row.pop("ping_end")),
+            "n_soundings": int(raw.shape[0]),
+            "n_voxels": int(vox.shape[0]),
+            "origin_x": origin[0], "origin_y": origin[1], "origin_z": origin[2],
+            "min_x": lo[0], "min_y": lo[1], "min_z": lo[2],
+            "max_x": hi[0], "max_y": hi[1], "max_z": hi[2],
+            "time_start": float(row.pop("time_start")),
+            "time_end": float(row.pop("time_end")),
+            "file_start": row.pop("file_start"),
+            "file_end": row.pop("file_end"),
+        }  # fmt: skip
+        if row:
+            raise TypeError(f"unexpected manifest columns: {sorted(row)}")
+        self.rows.append(full)
+        self._bar.update(1)
+        if self._n_buf >= self.FLUSH_POINTS:
+            self._flush()
+        return full
+
+    def _flush(self) -> None:
+        if self._buf:
+            self._points.append(np.concatenate(self._buf), axis=0)
+            self._buf, self._n_buf = [], 0
+
+    def __exit__(self, exc_type, exc, tb):
+        self._bar.close()
+        try:
+            if exc_type is None:
+                self._flush()
+                g = self._group
+                g.create_array("offsets", data=np.asarray(self._counts, dtype=np.int64),
+                               dimension_names=["submap_edge"])  # fmt: skip
+                g.create_array("origin", data=np.asarray(self._origins, dtype=np.float64),
+                               dimension_names=["submap", "xyz"])  # fmt: skip
+                g.create_array("n_soundings", data=np.asarray(self._n_sound, dtype=np.int64),
+                               dimension_names=["submap"])  # fmt: skip
+                g.attrs.update({"voxel_size_m": self.voxel_size, **self.attrs})
+                with atomic_file(self.manifest_path) as mtmp:
+                    self.manifest.to_parquet(mtmp, index=False)
+        except BaseException as e:
+            self._store_ctx.__exit__(type(e), e, e.__traceback__)
+            raise
+        return self._store_ctx.__exit__(exc_type, exc, tb)
+
+    @property
+    def manifest(self) -> pd.DataFrame:
+        return pd.DataFrame(self.rows)
+
+
 def build_submaps(
     cube_path: str | Path,
     manifest_path: str | Path,
@@ -154,25 +255,9 @@ def build_submaps(
     file_index = cube.array("file_index")
     names = [s["name"] for s in cube.attrs.get("source_files", [])]
     read_pings = max(read_pings, pings_per_submap)
-    rows = []
     total = sum(n_submaps_for(b - a, pings_per_submap, ping_step) for a, b in ranges.values())
-    manifest_path = Path(manifest_path)
-    with atomic_dir(store_path) as tmp:
-        g = zarr.open_group(tmp, mode="w", zarr_format=3)
-        pts = g.create_array(
-            "points",
-            shape=(0, 3),
-            dtype="f4",
-            chunks=(1 << 18, 3),
-            compressors=[_ZSTD],
-            dimension_names=["point", "xyz"],
-        )
-        chunks_pts: list[np.ndarray] = []
-        origins: list[np.ndarray] = []
-        counts: list[int] = [0]
-        n_sound: list[int] = []
-        bar = tqdm(total=total, desc="submaps", unit="submap", disable=not progress)
-        sid = 0
+    with SubmapWriter(manifest_path, store_path, voxel_size=voxel_size, progress_total=total,
+                      progress=progress) as out:  # fmt: skip
         for name in SPLIT_NAMES:
             if name not in ranges:
                 continue
@@ -188,63 +273,21 @@ def build_submaps(
                 raw = block[np.all(np.isfinite(block), axis=1)]
                 if raw.shape[0] == 0:
                     raise ValueError(f"{cube.path}: pings {s}..{e - 1} hold no sounding")
-                origin = raw.mean(axis=0)
-                vox = voxel_downsample(raw - origin, voxel_size)
-                chunks_pts.append(vox.astype(np.float32))
-                origins.append(origin)
-                counts.append(counts[-1] + vox.shape[0])
-                n_sound.append(int(raw.shape[0]))
-                lo, hi = raw.min(axis=0), raw.max(axis=0)
-                rows.append(
-                    {
-                        "submap_id": sid,
-                        "split": name,
-                        "index_in_split": j,
-                        "ping_start": int(s),
-                        "ping_end": int(e),
-                        "n_soundings": int(raw.shape[0]),
-                        "n_voxels": int(vox.shape[0]),
-                        "origin_x": origin[0],
-                        "origin_y": origin[1],
-                        "origin_z": origin[2],
-                        "min_x": lo[0],
-                        "min_y": lo[1],
-                        "min_z": lo[2],
-                        "max_x": hi[0],
-                        "max_y": hi[1],
-                        "max_z": hi[2],
-                        "time_start": float(time[s]),
-                        "time_end": float(time[e - 1]),
-                        "file_start": names[file_index[s]] if names else "",
-                        "file_end": names[file_index[e - 1]] if names else "",
-                    }
+                out.add(
+                    raw,
+                    split=name,
+                    index_in_split=j,
+                    ping_start=s,
+                    ping_end=e,
+                    time_start=time[s],
+                    time_end=time[e - 1],
+                    file_start=names[file_index[s]] if names else "",
+                    file_end=names[file_index[e - 1]] if names else "",
                 )
-                sid += 1
-                bar.update(1)
-                if sum(c.shape[0] for c in chunks_pts) >= (1 << 20):
-                    pts.append(np.concatenate(chunks_pts), axis=0)
-                    chunks_pts = []
-        bar.close()
-        if chunks_pts:
-            pts.append(np.concatenate(chunks_pts), axis=0)
-        g.create_array(
-            "offsets", data=np.asarray(counts, dtype=np.int64), dimension_names=["submap_edge"]
-        )
-        g.create_array(
-            "origin", data=np.asarray(origins, dtype=np.float64), dimension_names=["submap", "xyz"]
-        )
-        g.create_array(
-            "n_soundings", data=np.asarray(n_sound, dtype=np.int64), dimension_names=["submap"]
-        )
-        g.attrs.update(
-            {
-                "pings_per_submap": pings_per_submap,
-                "ping_step": ping_step,
-                "voxel_size_m": voxel_size,
-                "cube_attrs": {k: v for k, v in cube.attrs.items() if k != "source_files"},
-            }
-        )
-        manifest = pd.DataFrame(rows)
-        with atomic_file(manifest_path) as mtmp:
-            manifest.to_parquet(mtmp, index=False)
+        out.attrs = {
+            "pings_per_submap": pings_per_submap,
+            "ping_step": ping_step,
+            "cube_attrs": {k: v for k, v in cube.attrs.items() if k != "source_files"},
+        }
+    manifest = out.manifest
     return manifest

@@ -52,6 +52,23 @@ PAIR_PARAMS = canonical({k: v for k, v in config["pairs"].items() if k != "overl
 
 
 # --- raw data and cube ---------------------------------------------------------------------
+DOTSON = config["survey"]["source"] == "dotson"
+
+
+def submaps_inputs(wildcards):
+    """The ping cube, or the released DotsonEast folder (already submaps)."""
+    if DOTSON:
+        return {"dotson": config["survey"]["dotson_root"]}
+    return {"cube": f"results/{wildcards.survey}/cube/pings.zarr"}
+
+
+def trajectory_inputs(wildcards):
+    """The cube (the vehicle's track), or the submaps' manifest where there is no cube."""
+    if DOTSON:
+        return {"manifest": f"results/{wildcards.survey}/submaps/manifest.parquet"}
+    return {"cube": f"results/{wildcards.survey}/cube/pings.zarr"}
+
+
 def raw_inputs(wildcards):
     """The simulator's folder, or the user's raw files."""
     if config["survey"]["source"] == "simulator":

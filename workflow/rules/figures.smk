@@ -50,7 +50,7 @@ rule example_pair_figure:
 
 rule trajectory_figure:
     input:
-        cube="results/{survey}/cube/pings.zarr",
+        unpack(trajectory_inputs),
     output:
         png=report(
             "results/{survey}/figures/trajectory.png",

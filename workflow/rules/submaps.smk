@@ -1,6 +1,6 @@
 checkpoint submaps:
     input:
-        cube="results/{survey}/cube/pings.zarr",
+        unpack(submaps_inputs),
     output:
         manifest="results/{survey}/submaps/manifest.parquet",
         store=directory("results/{survey}/submaps/submaps.zarr"),
@@ -12,5 +12,6 @@ checkpoint submaps:
         "../../envs/mbesreg.yaml"
     params:
         submaps=canonical(config["submaps"]),
+        splits=sorted(PAIR_LEVELS),
     script:
         "../scripts/build_submaps.py"

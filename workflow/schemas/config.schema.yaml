@@ -80,9 +80,11 @@ properties:
         description: survey name, the {survey} in every results path
       source:
         type: string
-        enum: [simulator, files]
+        enum: [simulator, files, dotson]
         default: simulator
-        description: the built-in simulator, or the user's own raw files
+        description: >
+          the built-in simulator, the user's own raw files, or the released DotsonEast
+          patches (already submaps: the cube stage is skipped)
       format:
         type: string
         enum: [auto, xyz, npy, gsf, xtf, all]
@@ -111,6 +113,12 @@ properties:
                   maxItems: 2
           val: *splitspec
           test: *splitspec
+      dotson_root:
+        type: [string, "null"]
+        default: null
+        description: >
+          source dotson: the released dataset's folder, holding
+          {train,val,test}/patches-100pings-400beams-20pings_step-400beams_step/{i}.npz
       epsg:
         type: [integer, "null"]
         default: null

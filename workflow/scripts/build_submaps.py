@@ -1,4 +1,5 @@
-"""Shim: cut the cube into voxelised submaps (mbesreg.submaps.build_submaps)."""
+"""Shim: cut the cube into voxelised submaps (mbesreg.submaps.build_submaps), or read the
+released DotsonEast patches as submaps (mbesreg.io.dotson.build_submaps_from_dotson)."""
 
 from typing import TYPE_CHECKING
 
@@ -11,9 +12,20 @@ if TYPE_CHECKING:
 def main():
     import json
 
+    p = json.loads(snakemake.params.submaps)
+    if "dotson" in snakemake.input.keys():
+        from mbesreg.io.dotson import build_submaps_from_dotson
+
+        build_submaps_from_dotson(
+            snakemake.input.dotson,
+            snakemake.output.manifest,
+            snakemake.output.store,
+            voxel_size=p["voxel_size_m"],
+            splits=snakemake.params.splits,
+        )
+        return
     from mbesreg.submaps import build_submaps
 
-    p = json.loads(snakemake.params.submaps)
     build_submaps(
         snakemake.input.cube,
         snakemake.output.manifest,

@@ -49,12 +49,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import zarr
-from tqdm.auto import tqdm
 
 from .. import __version__
-from .._atomic import atomic_dir, atomic_file
 from ..cube import SPLIT_NAMES
-from ..submaps import voxel_downsample
+from ..submaps import SubmapWriter
 from .base import ReaderError
 
 __all__ = [
@@ -324,27 +322,10 @@ def build_submaps_from_dotson(
         offsets[s] = acc
         acc += extent[s]
 
-    manifest_path = Path(manifest_path)
     total = sum(len(v) for v in files.values())
-    rows = []
     split_info = {}
-    with atomic_dir(store_path) as tmp:
-        g = zarr.open_group(tmp, mode="w", zarr_format=3)
-        pts = g.create_array(
-            "points",
-            shape=(0, 3),
-            dtype="f4",
-            chunks=(1 << 18, 3),
-            compressors=[_ZSTD],
-            dimension_names=["point", "xyz"],
-        )
-        buf: list[np.ndarray] = []
-        n_buf = 0
-        origins: list[np.ndarray] = []
-        counts: list[int] = [0]
-        n_sound: list[int] = []
-        bar = tqdm(total=total, desc="submaps (DotsonEast)", unit="submap", disable=not progress)
-        sid = 0
+    with SubmapWriter(manifest_path, store_path, voxel_size=voxel_size, progress_total=total,
+                      progress=progress, desc="submaps (DotsonEast)") as out:  # fmt: skip
         for s in order:
             h = hashlib.sha256()
             prev = None
@@ -367,87 +348,43 @@ def build_submaps_from_dotson(
                         f"patch ({extent[s]})"
                     )
                 h.update(f"{path.name} {patch.sha256}\n".encode())
-                raw = patch.xyz
-                origin = raw.mean(axis=0)
-                vox = voxel_downsample(raw - origin, voxel_size)
-                buf.append(vox.astype(np.float32))
-                n_buf += vox.shape[0]
-                origins.append(origin)
-                counts.append(counts[-1] + vox.shape[0])
-                n_sound.append(int(raw.shape[0]))
-                lo, hi = raw.min(axis=0), raw.max(axis=0)
-                rows.append(
-                    {
-                        "submap_id": sid,
-                        "split": s,
-                        "index_in_split": j,
-                        "ping_start": offsets[s] + patch.ping_id_start,
-                        "ping_end": offsets[s] + patch.ping_id_end,
-                        "n_soundings": int(raw.shape[0]),
-                        "n_voxels": int(vox.shape[0]),
-                        "origin_x": origin[0],
-                        "origin_y": origin[1],
-                        "origin_z": origin[2],
-                        "min_x": lo[0],
-                        "min_y": lo[1],
-                        "min_z": lo[2],
-                        "max_x": hi[0],
-                        "max_y": hi[1],
-                        "max_z": hi[2],
-                        "time_start": float("nan"),
-                        "time_end": float("nan"),
-                        "file_start": patch.start_filename,
-                        "file_end": patch.last_filename,
-                    }
+                out.add(
+                    patch.xyz,
+                    split=s,
+                    index_in_split=j,
+                    ping_start=offsets[s] + patch.ping_id_start,
+                    ping_end=offsets[s] + patch.ping_id_end,
+                    time_start=float("nan"),
+                    time_end=float("nan"),
+                    file_start=patch.start_filename,
+                    file_end=patch.last_filename,
                 )
                 prev = patch
-                sid += 1
-                bar.update(1)
-                if n_buf >= (1 << 20):
-                    pts.append(np.concatenate(buf), axis=0)
-                    buf, n_buf = [], 0
             split_info[s] = {
                 "n_patches": len(files[s]),
                 "ping_offset": offsets[s],
                 "ping_extent": extent[s],
                 "sha256_of_patches": h.hexdigest(),
             }
-        bar.close()
-        if buf:
-            pts.append(np.concatenate(buf), axis=0)
-        g.create_array(
-            "offsets", data=np.asarray(counts, dtype=np.int64), dimension_names=["submap_edge"]
-        )
-        g.create_array(
-            "origin", data=np.asarray(origins, dtype=np.float64), dimension_names=["submap", "xyz"]
-        )
-        g.create_array(
-            "n_soundings", data=np.asarray(n_sound, dtype=np.int64), dimension_names=["submap"]
-        )
-        g.attrs.update(
-            {
-                "pings_per_submap": pings_per_submap,
-                "ping_step": ping_step,
-                "voxel_size_m": voxel_size,
-                "cube_attrs": {
-                    "survey": "DotsonEast",
-                    "sonar": "Kongsberg EM2040",
-                    "crs": f"EPSG:{DOTSON_EPSG}",
-                    "epsg": DOTSON_EPSG,
-                    "z_convention": "elevation_up",
-                    "split_names": list(SPLIT_NAMES),
-                    "mbesreg_version": __version__,
-                },
-                "dotson": {
-                    "folder": folder,
-                    "source_dtype": "float32",
-                    "note": "absolute UTM stored as float32 in the release: northing "
-                    "quantised to 0.125 m",
-                    "splits": split_info,
-                },
-            }
-        )
-        manifest = pd.DataFrame(rows)
-        with atomic_file(manifest_path) as mtmp:
-            manifest.to_parquet(mtmp, index=False)
+        out.attrs = {
+            "pings_per_submap": pings_per_submap,
+            "ping_step": ping_step,
+            "cube_attrs": {
+                "survey": "DotsonEast",
+                "sonar": "Kongsberg EM2040",
+                "crs": f"EPSG:{DOTSON_EPSG}",
+                "epsg": DOTSON_EPSG,
+                "z_convention": "elevation_up",
+                "split_names": list(SPLIT_NAMES),
+                "mbesreg_version": __version__,
+            },
+            "dotson": {
+                "folder": folder,
+                "source_dtype": "float32",
+                "note": "absolute UTM stored as float32 in the release: northing "
+                "quantised to 0.125 m",
+                "splits": split_info,
+            },
+        }
+    manifest = out.manifest
     return manifest

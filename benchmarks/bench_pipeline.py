@@ -1,0 +1,144 @@
+"""The whole default benchmark: wall time, peak memory, and the paper-scale estimate
+(performance targets 4 and 5).
+
+Run as ``.venv/bin/python benchmarks/bench_pipeline.py [--run]``. With ``--run`` it first
+runs the default benchmark (``snakemake --cores 2`` on config/config.yaml) in a temporary
+working directory and times it; without, it reads the last default run under
+``results/dotson-sim`` (the job times Snakemake's ``benchmark:`` files recorded).
+
+Prints one line per target:
+
+* the default benchmark's wall time (target < 10 minutes on 2 cores);
+* the paper-scale estimate: per method, the median registration time per pair (from the
+  predictions) x 4720 test pairs, plus the measured metrics cost per pair, summed over the
+  classical methods and divided by 2 cores (target < 1 hour);
+* the peak RSS of any job (target < 2 GB).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import pandas as pd
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER_TEST_PAIRS = 4720
+CORES = 2
+CLASSICAL = ("icp_p2p", "icp_p2plane", "gicp", "gicp_small", "fpfh", "fpfh_4dof")
+WALL_TARGET_S = 600.0
+PAPER_TARGET_S = 3600.0
+RSS_TARGET_MB = 2048.0
+
+
+def _benchmarks(results: Path) -> list[dict]:
+    rows = []
+    for f in sorted((results / "benchmarks").rglob("*.tsv")):
+        with open(f) as fh:
+            rec = list(csv.DictReader(fh, delimiter="\t"))
+        if rec:
+            r = rec[-1]
+            rows.append(
+                {
+                    "job": str(f.relative_to(results / "benchmarks").with_suffix("")),
+                    "s": float(r["s"]),
+                    "max_rss_mb": float(r["max_rss"]) if r["max_rss"] not in ("", "-") else 0.0,
+                    "end": f.stat().st_mtime,
+                }
+            )
+    return rows
+
+
+def _wall_from_jobs(jobs: list[dict]) -> float:
+    """Elapsed time of a finished run: last job end minus the first job's start."""
+    return max(j["end"] for j in jobs) - min(j["end"] - j["s"] for j in jobs)
+
+
+def run(do_run: bool = False) -> list[dict]:
+    if do_run:
+        with tempfile.TemporaryDirectory() as tmp:
+            t0 = time.perf_counter()
+            subprocess.run(
+                [sys.executable, "-m", "snakemake", "-s", str(ROOT / "Snakefile"), "-d", tmp,
+                 "--cores", str(CORES), "--configfile", str(ROOT / "config" / "config.yaml")],
+                check=True, capture_output=True,
+            )  # fmt: skip
+            wall = time.perf_counter() - t0
+            results = Path(tmp) / "results" / "dotson-sim"
+            out = _measure(results, wall, "measured now")
+    else:
+        results = ROOT / "results" / "dotson-sim"
+        if not (results / "tables" / "summary.csv").is_file():
+            raise SystemExit(
+                "no default run under results/dotson-sim: run `make benchmark` or --run"
+            )
+        out = _measure(results, None, "from the last run's job records")
+    return out
+
+
+def _measure(results: Path, wall: float | None, how: str) -> list[dict]:
+    jobs = _benchmarks(results)
+    if wall is None:
+        wall = _wall_from_jobs(jobs)
+    rss = max(jobs, key=lambda j: j["max_rss_mb"])
+    metrics_s = sum(j["s"] for j in jobs if j["job"].startswith("metrics/"))
+    n_scored = 0
+    per_method = {}
+    for m in CLASSICAL:
+        f = results / "metrics" / f"{m}.parquet"
+        if not f.is_file():
+            continue
+        df = pd.read_parquet(f, columns=["runtime_s"])
+        n_scored += len(df)
+        per_method[m] = float(df["runtime_s"].median())
+    metrics_per_pair = metrics_s / max(n_scored, 1) if n_scored else 0.0
+    paper = {m: PAPER_TEST_PAIRS * (t + metrics_per_pair) for m, t in per_method.items()}
+    total = sum(paper.values()) / CORES
+    detail = ", ".join(f"{m} {v / 3600:.2f} h" for m, v in paper.items())
+    return [
+        {
+            "target": "default benchmark wall time (2 cores)",
+            "value": wall / 60.0,
+            "unit": "min",
+            "goal": f"< {WALL_TARGET_S / 60:g} min",
+            "ok": wall < WALL_TARGET_S,
+            "detail": how,
+        },
+        {
+            "target": "paper-scale classical methods (4720 test pairs, 2 cores)",
+            "value": total / 3600.0,
+            "unit": "h",
+            "goal": f"< {PAPER_TARGET_S / 3600:g} h",
+            "ok": total < PAPER_TARGET_S,
+            "detail": f"single core per method: {detail}; metrics {1000 * metrics_per_pair:.0f} "
+            "ms/pair included",
+        },
+        {
+            "target": "peak job memory (RSS)",
+            "value": rss["max_rss_mb"],
+            "unit": "MB",
+            "goal": f"< {RSS_TARGET_MB:g} MB",
+            "ok": rss["max_rss_mb"] < RSS_TARGET_MB,
+            "detail": f"largest: {rss['job']} (default scale)",
+        },
+    ]
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
+    parser.add_argument("--run", action="store_true", help="run the default benchmark first")
+    args = parser.parse_args(argv)
+    results = run(args.run)
+    for r in results:
+        print(f"{r['target']}: {r['value']:.2f} {r['unit']} (target {r['goal']}) "
+              f"{'PASS' if r['ok'] else 'MISS'} - {r['detail']}")  # fmt: skip
+    return 0 if all(r["ok"] for r in results) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
