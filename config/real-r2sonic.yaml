@@ -64,7 +64,7 @@ methods:
   gicp: {adapter: gicp, params: {max_correspondence_distance_m: 0.15}}
   gicp_small:
     adapter: gicp_small
-    params: {max_correspondence_distance_m: 0.15, translation_epsilon_m: 0.001}
+    params: {max_correspondence_distance_m: 0.15, stall_translation_m: 0.001}
   fpfh:
     adapter: fpfh
     params: {normal_radius_m: 0.3, feature_radius_m: 0.7, max_correspondence_distance_m: 0.15,

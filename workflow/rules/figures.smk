@@ -11,6 +11,8 @@ rule summary_figure:
         pdf="results/{survey}/figures/{figure}.pdf",
     log:
         "logs/summary_figure/{survey}/{figure}.log",
+    benchmark:
+        "results/{survey}/benchmarks/summary_figure/{figure}.tsv"
     wildcard_constraints:
         figure="consistency|transformation|correspondence",
     conda:
@@ -35,6 +37,8 @@ rule example_pair_figure:
         pdf="results/{survey}/figures/example_pair.pdf",
     log:
         "logs/example_pair_figure/{survey}.log",
+    benchmark:
+        "results/{survey}/benchmarks/example_pair_figure.tsv"
     conda:
         "../../envs/mbesreg.yaml"
     threads: 1
@@ -61,6 +65,8 @@ rule trajectory_figure:
         pdf="results/{survey}/figures/trajectory.pdf",
     log:
         "logs/trajectory_figure/{survey}.log",
+    benchmark:
+        "results/{survey}/benchmarks/trajectory_figure.tsv"
     conda:
         "../../envs/mbesreg.yaml"
     params:

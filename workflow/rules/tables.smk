@@ -12,6 +12,8 @@ rule summary:
         tex="results/{survey}/tables/summary.tex",
     log:
         "logs/summary/{survey}.log",
+    benchmark:
+        "results/{survey}/benchmarks/summary.tsv"
     conda:
         "../../envs/mbesreg.yaml"
     params:

@@ -3,32 +3,41 @@
 Same inputs as :mod:`mbesreg.methods.gicp` (no downsampling: the 7000-point clouds as
 they are), covariances from ``num_neighbors`` = 20 nearest neighbours, maximum
 correspondence distance 1.5 m, up to 2000 iterations. small_gicp takes (target, source):
-here target = ref and source = src, so its ``T_target_source`` is our ``T_ref_src``. Its
-convergence test is on the size of the last update, not Open3D's relative fitness/RMSE
-change. On these noisy clouds (0.5 m jitter) the Gauss-Newton updates keep oscillating at the
-~1 cm level as correspondences flicker across the 1.5 m cut-off (measured on the tiny
-config's pairs: the result after 20 iterations is within 1 cm of the result after 1600), so
-small_gicp's own defaults (0.1 deg, 1 mm) never fire and every pair would run 2000
-iterations; the defaults here stop at updates below 1e-3 rad and 1 cm instead.
+here target = ref and source = src, so its ``T_target_source`` is our ``T_ref_src``.
+
+Stopping. small_gicp stops when one update is smaller than its epsilons. On these noisy
+clouds (0.5 m jitter) the Gauss-Newton updates keep oscillating at the ~1 cm level as
+correspondences flicker across the 1.5 m cut-off, so a tight update test never fires and a
+loose one (1 cm) also stops slow slides early (measured on the default test pairs: one
+pair recalled by Open3D's GICP stopped 30 m short). The adapter therefore runs small_gicp
+in chunks of ``stall_iterations`` iterations, each starting where the last ended, and stops
+when a whole chunk moved the estimate by less than ``stall_translation_m`` and
+``stall_rotation_deg`` (stalled), when small_gicp's own test fires, or at
+``max_iterations``. Open3D's test (relative change of fitness and RMSE, 1e-6) rarely fires
+here either, so Open3D's GICP usually runs all 2000 iterations.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from ..geometry import invert_transform, rotation_angle_deg
 from .base import MethodResult
 
 DEFAULTS = {
     "max_correspondence_distance_m": 1.5,
     "max_iterations": 2000,
     "num_neighbors": 20,
-    "rotation_epsilon_rad": 1e-3,
-    "translation_epsilon_m": 1e-2,
+    "rotation_epsilon_rad": 1e-4,
+    "translation_epsilon_m": 1e-4,
+    "stall_iterations": 25,
+    "stall_translation_m": 0.01,
+    "stall_rotation_deg": 0.02,
 }
 
 
 def register(points_src, points_ref, params, *, threads=1, context=None) -> MethodResult:
-    """small_gicp GICP from identity."""
+    """small_gicp GICP from identity, stopped when converged or stalled (module docstring)."""
     import small_gicp
 
     ref = small_gicp.PointCloud(np.ascontiguousarray(points_ref, dtype=np.float64))
@@ -37,26 +46,44 @@ def register(points_src, points_ref, params, *, threads=1, context=None) -> Meth
     small_gicp.estimate_covariances(ref, num_neighbors=k, num_threads=threads)
     small_gicp.estimate_covariances(src, num_neighbors=k, num_threads=threads)
     tree = small_gicp.KdTree(ref, num_threads=threads)
-    res = small_gicp.align(
-        ref,
-        src,
-        tree,
-        init_T_target_source=np.eye(4),
-        registration_type="GICP",
-        max_correspondence_distance=params["max_correspondence_distance_m"],
-        num_threads=threads,
-        max_iterations=int(params["max_iterations"]),
-        rotation_epsilon=params["rotation_epsilon_rad"],
-        translation_epsilon=params["translation_epsilon_m"],
-    )
-    n_in = int(res.num_inliers)
-    status = "ok" if res.converged else "no_convergence"
-    if n_in == 0:
-        status = "no_correspondences"
+    T = np.eye(4)
+    total = 0
+    max_it = int(params["max_iterations"])
+    status = "no_convergence"
+    res = None
+    while total < max_it:
+        res = small_gicp.align(
+            ref,
+            src,
+            tree,
+            init_T_target_source=T,
+            registration_type="GICP",
+            max_correspondence_distance=params["max_correspondence_distance_m"],
+            num_threads=threads,
+            max_iterations=min(int(params["stall_iterations"]), max_it - total),
+            rotation_epsilon=params["rotation_epsilon_rad"],
+            translation_epsilon=params["translation_epsilon_m"],
+        )
+        step = invert_transform(T) @ np.asarray(res.T_target_source)
+        T = np.asarray(res.T_target_source)
+        total += max(int(res.iterations), 1)
+        if res.num_inliers == 0:
+            status = "no_correspondences"
+            break
+        if res.converged:
+            status = "ok"
+            break
+        if (
+            np.linalg.norm(step[:3, 3]) < params["stall_translation_m"]
+            and rotation_angle_deg(step[:3, :3]) < params["stall_rotation_deg"]
+        ):
+            status = "ok"  # stalled: updates oscillate below the stall tolerances
+            break
+    n_in = int(res.num_inliers) if res is not None else 0
     return MethodResult(
-        T_ref_src_pred=np.asarray(res.T_target_source),
+        T_ref_src_pred=T,
         status=status,
-        iterations=int(res.iterations),
+        iterations=total,
         fitness=n_in / max(len(points_src), 1),
-        diagnostics={"n_inliers": n_in, "error": float(res.error)},
+        diagnostics={"n_inliers": n_in, "error": float(res.error) if res is not None else None},
     )
