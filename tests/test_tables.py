@@ -265,3 +265,23 @@ def test_write_summary_files_are_byte_stable_and_round_trip(tmp_path):
     assert list(back.columns) == summary_table_columns()
     assert list(back["method"].unique()) == METHODS  # "null" is a name, not a missing value
     pd.testing.assert_frame_equal(back, df, check_dtype=False)
+
+
+def test_pivot_markdown():
+    from mbesreg.tables import pivot_markdown
+
+    df = pd.DataFrame(
+        {
+            "method": ["a", "a", "b", "b"],
+            "split": ["test"] * 4,
+            "effective_overlap": [0.1, 0.5, 0.1, 0.5],
+            "recall": [0.25, 1.0, np.nan, 0.5],
+        }
+    )
+    md = pivot_markdown(df, "recall", scale=100, fmt="{:.0f}")
+    assert md.splitlines() == [
+        "| method | 50 % | 10 % |",
+        "|---|---:|---:|",
+        "| `a` | 100 | 25 |",
+        "| `b` | 50 | – |",
+    ]

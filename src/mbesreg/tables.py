@@ -420,3 +420,30 @@ def write_summary(
     if tex_path is not None:
         _write_text(tex_path, summary_table_latex(df))
     return df
+
+
+def pivot_markdown(
+    df: pd.DataFrame,
+    column: str,
+    *,
+    scale: float = 1.0,
+    fmt: str = "{:.1f}",
+    split: str | None = None,
+    methods: Sequence[str] | None = None,
+) -> str:
+    """One summary column as a Markdown table: a row per method, a column per effective
+    overlap (50 % -> 10 %, the paper's order), values times ``scale`` (100 for percent)."""
+    d = df if split is None else df[df["split"] == split]
+    d = d[["method", "effective_overlap", column]].copy()
+    order = list(methods) if methods is not None else list(dict.fromkeys(d["method"]))
+    eff = (100 * d["effective_overlap"]).round().astype(int)
+    p = d.assign(eff=eff).pivot(index="method", columns="eff", values=column)
+    p = p.reindex([m for m in order if m in p.index])[sorted(p.columns, reverse=True)]
+    lines = [
+        "| method | " + " | ".join(f"{c} %" for c in p.columns) + " |",
+        "|---|" + "---:|" * len(p.columns),
+    ]
+    for m, row in p.iterrows():
+        cells = ["–" if _is_missing(v) else fmt.format(v * scale) for v in row]
+        lines.append(f"| `{m}` | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
