@@ -933,4 +933,3 @@ def write_submap_trajectory_figure(
     """:func:`submap_track` of a manifest, drawn by :func:`plot_trajectory`."""
     track = submap_track(manifest_path, area_split=area_split, crs=crs, survey=survey)
     save_figure(plot_trajectory(track), png_path, pdf_path)
-

@@ -4,7 +4,7 @@ rule summary_figure:
     output:
         png=report(
             "results/{survey}/figures/{figure}.png",
-            caption="../report/{figure}.rst",
+            caption="../report/summary_figure.rst",
             category="Figures",
             labels={"figure": "{figure}"},
         ),
