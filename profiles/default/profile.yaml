@@ -12,7 +12,7 @@ printshellcmds: false
 keep-going: false
 # Wait this long for output files to appear on network filesystems (s).
 latency-wait: 5
-# The greedy scheduler: the ILP one (PuLP is installed with snakemake) solves an integer
-# program at every scheduling step, which on 2 cores cost more CPU than it saved (measured:
-# the tiny config took ~5.5 min with ilp, see the README).
+# The greedy scheduler: enough for this DAG, and it starts no solver; the ILP scheduler
+# (available because PuLP comes with snakemake) solves an integer program at every
+# scheduling step.
 scheduler: greedy
