@@ -17,3 +17,13 @@ SMALL_SURVEY = {
     },
 }
 LEVELS = (0.2, 0.4, 0.6, 0.8, 1.0)
+
+
+def real_file(name: str) -> Path:
+    """Path of a shared real sonar file, or skip the test naming the missing file."""
+    import pytest
+
+    path = REAL_MBES / name
+    if not path.is_file():
+        pytest.skip(f"real MBES file not found: {path} (set MBESREG_REAL_MBES)")
+    return path

@@ -3,33 +3,20 @@
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from support import real_file
 
 from mbesreg.cli import COMMANDS, build_parser, main
 from mbesreg.cube import SPLIT_NAMES, open_cube
 
-REAL_MBES = Path(
-    os.environ.get(
-        "MBESREG_REAL_MBES", Path(__file__).resolve().parents[2] / "shared" / "real-mbes"
-    )
-)
 XTF = "R2Sonic2026_150708_0001.xtf"
 ALL = "Investigator_EM710_0000_20200107_035504.all"
 GSF = "EX1604_EM302_0029_20160323_185603.gsf"
-
-
-def real_file(name: str) -> Path:
-    """Path of a shared real sonar file, or skip the test naming the missing file."""
-    path = REAL_MBES / name
-    if not path.is_file():
-        pytest.skip(f"real MBES file not found: {path} (set MBESREG_REAL_MBES)")
-    return path
 
 
 @pytest.fixture

@@ -3,33 +3,19 @@
 from __future__ import annotations
 
 import datetime
-import os
 import struct
-from pathlib import Path
 
 import numpy as np
 import pyproj
 import pytest
+from support import real_file
 
 from mbesreg.cube import open_cube, write_cube
 from mbesreg.io import ReaderError, detect_format
 from mbesreg.io.kongsberg_all import KongsbergAllReader
 
-REAL_MBES = Path(
-    os.environ.get(
-        "MBESREG_REAL_MBES", Path(__file__).resolve().parents[2] / "shared" / "real-mbes"
-    )
-)
 EM710 = "Investigator_EM710_0000_20200107_035504.all"
 EM710_SHA256 = "f4d072a561d0ba7777b539aafe36eff0f28746f01865adfa86141909d8bd36ba"
-
-
-def real_file(name: str) -> Path:
-    """Path of a shared real sonar file, or skip the test naming the missing file."""
-    path = REAL_MBES / name
-    if not path.is_file():
-        pytest.skip(f"real MBES file not found: {path} (set MBESREG_REAL_MBES)")
-    return path
 
 
 def read_all(reader, path, chunk_pings=1000):

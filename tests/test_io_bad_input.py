@@ -5,20 +5,15 @@ Every failure is a one-line :class:`ReaderError` whose message starts with the f
 
 from __future__ import annotations
 
-import os
 import struct
 from pathlib import Path
 
 import numpy as np
 import pytest
+from support import real_file
 
 from mbesreg.io import ReaderError, detect_format, get_reader
 
-REAL_MBES = Path(
-    os.environ.get(
-        "MBESREG_REAL_MBES", Path(__file__).resolve().parents[2] / "shared" / "real-mbes"
-    )
-)
 REAL = {
     "gsf": "EX1604_EM302_0029_20160323_185603.gsf",
     "xtf": "R2Sonic2026_150708_0001.xtf",
@@ -31,14 +26,6 @@ NOT_A = {
     "all": "not a Kongsberg .all file",
     "npy": "not a .npy file",
 }
-
-
-def real_file(name: str) -> Path:
-    """Path of a shared real sonar file, or skip the test naming the missing file."""
-    path = REAL_MBES / name
-    if not path.is_file():
-        pytest.skip(f"real MBES file not found: {path} (set MBESREG_REAL_MBES)")
-    return path
 
 
 def assert_one_line_error(err: pytest.ExceptionInfo, path: Path, problem: str) -> None:

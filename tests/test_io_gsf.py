@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import os
 import struct
-from pathlib import Path
 
 import numpy as np
 import pyproj
 import pytest
+from support import real_file
 
 from mbesreg.cube import SPLIT_NAMES, open_cube, write_cube
 from mbesreg.io import detect_format, get_reader
@@ -24,22 +23,9 @@ from mbesreg.io.georef import (
 )
 from mbesreg.io.gsf import GSFReader
 
-REAL_MBES = Path(
-    os.environ.get(
-        "MBESREG_REAL_MBES", Path(__file__).resolve().parents[2] / "shared" / "real-mbes"
-    )
-)
 EX1811 = "EX1811_EM302_0059_20181102_212138.gsf"
 EX1604 = "EX1604_EM302_0029_20160323_185603.gsf"
 EX1604_SHA256 = "94a625b9508bf35289f99426deb9201e4ab5e146eb91dab8c8b1f85b6616ee14"
-
-
-def real_file(name: str) -> Path:
-    """Path of a shared real sonar file, or skip the test naming the missing file."""
-    path = REAL_MBES / name
-    if not path.is_file():
-        pytest.skip(f"real MBES file not found: {path} (set MBESREG_REAL_MBES)")
-    return path
 
 
 def read_all(reader, path, chunk_pings=1000):

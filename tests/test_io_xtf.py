@@ -2,32 +2,18 @@
 
 from __future__ import annotations
 
-import os
 import struct
-from pathlib import Path
 
 import numpy as np
 import pytest
+from support import REAL_MBES, real_file
 
 from mbesreg.cube import open_cube, write_cube
 from mbesreg.io import detect_format
 from mbesreg.io.xtf import XTFReader, decode_bth0
 
-REAL_MBES = Path(
-    os.environ.get(
-        "MBESREG_REAL_MBES", Path(__file__).resolve().parents[2] / "shared" / "real-mbes"
-    )
-)
 R2SONIC = "R2Sonic2026_150708_0001.xtf"
 R2SONIC_SHA256 = "c23b1398e11df03ec31e73bf9e4114418b6277ce5b8ae669315b221342b1974b"
-
-
-def real_file(name: str) -> Path:
-    """Path of a shared real sonar file, or skip the test naming the missing file."""
-    path = REAL_MBES / name
-    if not path.is_file():
-        pytest.skip(f"real MBES file not found: {path} (set MBESREG_REAL_MBES)")
-    return path
 
 
 def read_all(reader, path, chunk_pings=1000):
