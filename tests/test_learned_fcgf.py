@@ -191,6 +191,28 @@ def test_adapter_recovers_known_transform(overfit):
     assert np.array_equal(again.T_ref_src_pred, res.T_ref_src_pred)  # seeded RANSAC
 
 
+def test_adapter_4dof_ransac_option(overfit):
+    """The performance issue's 4-DoF RANSAC on the learned features (2-point samples)."""
+    pair, _, model = overfit
+    res = fcgf_method.register(
+        pair.points_src,
+        pair.points_ref,
+        {"ransac_method": "4dof"},
+        threads=1,
+        context=MethodContext(model=model, seed=0),
+    )
+    assert res.status == "ok"
+    assert res.diagnostics["ransac_method"] == "4dof"
+    rre, rte = _errors(res.T_ref_src_pred, pair.T_ref_src_gt)
+    assert rre < 1.0  # refined on its inliers: tighter than the unrefined 4-point RANSAC
+    assert rte < 0.75
+    assert res.iterations < 50_000  # adaptive stop
+    assert res.features_src.shape == (len(pair.points_src), 32)
+    with pytest.raises(ValueError, match="unknown fcgf ransac_method"):
+        fcgf_method.register(pair.points_src, pair.points_ref, {"ransac_method": "teaser"},
+                             context=MethodContext(model=model, seed=0))  # fmt: skip
+
+
 def test_adapter_no_correspondences_status_and_errors(overfit):
     pair, _, model = overfit
     res = fcgf_method.register(

@@ -5,7 +5,9 @@ Features of both clouds from a trained FCGF (``context.model``, see
 ``registration_ransac_based_on_feature_matching`` on the voxels' representative points
 (source = ``points_src``, target = ``points_ref``): ``ransac_n = 4``, 50,000 iterations
 with confidence 1.0 (no early stop), inlier distance 1.5 m, checkers edge length 0.9 and
-distance 1.5 m, no mutual filter. Open3D's RNG is seeded from ``context.seed``.
+distance 1.5 m, no mutual filter. Open3D's RNG is seeded from ``context.seed``. With
+``ransac_method: 4dof`` the estimation is instead the yaw + translation RANSAC of
+:mod:`mbesreg.methods.fpfh_4dof` on the same features (roll and pitch come from the INS).
 
 Correspondences for IR/FMR: each input point gets its voxel's feature, and
 ``corr_src``/``corr_ref`` are the mutual nearest neighbours of those per-point features
@@ -40,6 +42,10 @@ DEFAULT_PARAMS: dict = {
     "checker_edge_length": 0.9,
     "checker_distance_m": 1.5,
     "mutual_filter": False,
+    # "open3d" (the paper's RANSAC) or "4dof": the yaw + translation RANSAC of fpfh_4dof
+    # (2-point samples, adaptive stop) on the FCGF features, inlier distance
+    # ransac_distance_m, its other settings fpfh_4dof's defaults
+    "ransac_method": "open3d",
 }
 
 
@@ -91,6 +97,10 @@ def register(
         f_src = f_src.float().cpu().numpy()
         f_ref = f_ref.float().cpu().numpy()
         t1 = time.perf_counter()
+        if p["ransac_method"] == "4dof":
+            return _register_4dof(vox_src, vox_ref, f_src, f_ref, p, threads, seed, model, t1 - t0)
+        if p["ransac_method"] != "open3d":
+            raise ValueError(f"unknown fcgf ransac_method {p['ransac_method']!r} (open3d, 4dof)")
         seed_open3d(seed)
         res = ransac_on_feature_matching(
             vox_src.points,
@@ -128,6 +138,29 @@ def register(
             "seconds_ransac": round(t2 - t1, 4),
         },
     )
+
+
+def _register_4dof(vox_src, vox_ref, f_src, f_ref, p, threads, seed, model, seconds_features):
+    """FCGF features + the 4-DoF RANSAC of :mod:`mbesreg.methods.fpfh_4dof`."""
+    from mbesreg.methods import fpfh_4dof
+
+    params = dict(fpfh_4dof.DEFAULTS, inlier_distance_m=p["ransac_distance_m"])
+    t0 = time.perf_counter()
+    res = fpfh_4dof.register_features(
+        vox_src.points, vox_ref.points, f_src, f_ref, params, threads=threads, seed=seed
+    )
+    res.features_src = f_src[vox_src.inverse]
+    res.features_ref = f_ref[vox_ref.inverse]
+    res.corr_src = res.corr_ref = None
+    res.diagnostics.update(
+        {
+            "ransac_method": "4dof",
+            "model_profile": getattr(model, "profile", "custom"),
+            "seconds_features": round(seconds_features, 4),
+            "seconds_ransac": round(time.perf_counter() - t0, 4),
+        }
+    )
+    return res
 
 
 def load_model(path, params: dict | None = None, device: str = "auto"):
