@@ -208,6 +208,25 @@ def test_adapter_safeguard_path(trained):
     assert default.diagnostics["wsum_threshold"] == 500.0
 
 
+def test_adapter_safeguard_4dof_option(trained):
+    """``safeguard_method: 4dof``: the yaw + translation RANSAC recovers the pure-yaw pair,
+    draws fewer samples than the cap, and is deterministic for a seed."""
+    pair, _, model = trained
+    params = {"wsum_threshold": 1e9, "safeguard_method": "4dof"}
+    ctx = MethodContext(model=model, seed=3)
+    res = dgr_method.register(pair.points_src, pair.points_ref, params, context=ctx)
+    assert res.status == "safeguard"
+    assert res.diagnostics["safeguard_method"] == "4dof"
+    assert 0 < res.iterations < 80_000
+    rre, rte = _errors(res.T_ref_src_pred, pair.T_ref_src_gt)
+    assert rre < 1.0
+    assert rte < 0.75
+    again = dgr_method.register(pair.points_src, pair.points_ref, params, context=ctx)
+    np.testing.assert_array_equal(again.T_ref_src_pred, res.T_ref_src_pred)
+    with pytest.raises(ValueError, match="safeguard_method"):
+        register_dgr(model, pair.points_src, pair.points_ref, {"safeguard_method": "5dof"})
+
+
 def test_register_dgr_rejects_unknown_parameters_and_models(trained):
     pair, _, model = trained
     with pytest.raises(ValueError, match="unknown"):

@@ -21,7 +21,11 @@ Pipeline (:func:`register_dgr`), all in the pair frame (metres):
    for the ``tiny`` profile, turns on Open3D's edge-length (0.9) and distance (2 m)
    checkers, which reject almost all hypotheses before the expensive evaluation (about
    0.2 s instead of about 200 s at 80k). Both are parameters. (If the SVD of step 5
-   fails, the fork kept the identity; we run the safeguard instead);
+   fails, the fork kept the identity; we run the safeguard instead).
+   ``safeguard_method: 4dof`` replaces Open3D's RANSAC by
+   :func:`mbesreg.registration4dof.ransac_4dof` (yaw + translation, 2-point samples,
+   adaptive stop at 0.999, at most ``safeguard_iterations`` samples, inliers within
+   ``safeguard_distance_m``; the checker settings are its own), seeded by ``seed``;
 7. always: point-to-point ICP (2 m = 2 voxels) from that pose.
 
 Profiles of the inlier network: ``full`` = the authors' ``ResUNetBN2C`` hypercube (3^6 = 729
@@ -101,6 +105,7 @@ DGR_REGISTRATION_DEFAULTS: dict = {
     "safeguard_iterations": 80_000,
     "safeguard_checkers": None,  # None: off for profile "full" (as the fork), else on
     "safeguard_edge_length": 0.9,
+    "safeguard_method": "open3d",
     "use_icp": True,
     "icp_distance_m": 2.0,
     "icp_max_iteration": 30,
@@ -294,18 +299,25 @@ def register_dgr(
     points_ref: np.ndarray,
     params: dict | None = None,
     putative: Putative | None = None,
+    *,
+    seed: int = 0,
 ) -> dict:
     """Register one pair with DGR (see the module docstring); ``T_ref_src`` maps src -> ref.
 
     Returns a dict with ``T_ref_src`` (4x4 float64), ``status`` (``"ok"`` when weighted
     Procrustes ran, ``"safeguard"`` when the safeguard RANSAC ran), ``wsum``,
     ``n_correspondences``, ``putative`` (the :class:`Putative`, for the caller's metrics),
-    and diagnostics (``refine``, ``icp_fitness``, ``icp_inlier_rmse``, ...).
+    and diagnostics (``refine``, ``icp_fitness``, ``icp_inlier_rmse``,
+    ``safeguard_iterations`` (the samples drawn), ...). ``seed`` seeds the 4-DoF safeguard
+    (Open3D's RANSAC draws from Open3D's global generator: seed it with
+    :func:`mbesreg.learned.ransac.seed_open3d`).
     """
     p = {**DGR_REGISTRATION_DEFAULTS, **(params or {})}
     unknown = set(p) - set(DGR_REGISTRATION_DEFAULTS)
     if unknown:
         raise ValueError(f"unknown DGR registration parameters: {sorted(unknown)}")
+    if p["safeguard_method"] not in ("open3d", "4dof"):
+        raise ValueError(f"unknown DGR safeguard_method {p['safeguard_method']!r} (open3d, 4dof)")
     voxel = float(p["voxel_size_m"])
     if putative is None:
         putative = putative_correspondences(model.fcgf, points_src, points_ref, voxel)
@@ -367,6 +379,22 @@ def register_dgr(
         T[:3, :3] = R_np
         T[:3, 3] = t_np
         out["status"] = "ok"
+    elif p["safeguard_method"] == "4dof":
+        from mbesreg.registration4dof import ransac_4dof
+
+        T, mask, n_iter = ransac_4dof(
+            putative.vox_src.points,
+            putative.vox_ref.points,
+            putative.idx_src,
+            putative.idx_ref,
+            inlier_distance_m=float(p["safeguard_distance_m"]),
+            max_iterations=int(p["safeguard_iterations"]),
+            rng=np.random.default_rng(int(seed)),
+        )
+        out["status"] = "safeguard"
+        out["safeguard_method"] = "4dof"
+        out["safeguard_iterations"] = int(n_iter)
+        out["safeguard_fitness"] = float(mask.mean()) if len(mask) else 0.0
     else:
         checkers = p["safeguard_checkers"]
         if checkers is None:
@@ -384,6 +412,8 @@ def register_dgr(
         )
         T = res.T_ref_src
         out["status"] = "safeguard"
+        out["safeguard_method"] = "open3d"
+        out["safeguard_iterations"] = int(p["safeguard_iterations"])
         out["safeguard_fitness"] = res.fitness
         out["safeguard_checkers"] = bool(checkers)
     if p["use_icp"]:

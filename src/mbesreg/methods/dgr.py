@@ -6,7 +6,8 @@ are documented in :mod:`mbesreg.learned.dgr`; :data:`DEFAULT_PARAMS` holds the f
 values: weights clipped below 0.005, weighted Procrustes + robust refinement when the
 weight sum is at least 500, else the safeguard RANSAC on the putative correspondences (4
 points, 2 m; iterations capped at 80,000, the fork effectively asks for 4 M; Open3D's
-edge-length/distance checkers on by default for the ``tiny`` profile only), then
+edge-length/distance checkers on by default for the ``tiny`` profile only;
+``safeguard_method: 4dof`` uses fpfh_4dof's yaw + translation RANSAC instead), then
 point-to-point ICP at 2 m.
 
 Status ``"ok"`` when weighted Procrustes ran, ``"safeguard"`` when the safeguard did (the
@@ -63,7 +64,7 @@ def register(
         seed_open3d(context.seed)
         put = putative_correspondences(model.fcgf, points_src, points_ref, p["voxel_size_m"])
         t1 = time.perf_counter()
-        out = register_dgr(model, points_src, points_ref, p, putative=put)
+        out = register_dgr(model, points_src, points_ref, p, putative=put, seed=context.seed)
         t2 = time.perf_counter()
         f_src = put.feats_src.float().cpu().numpy()[put.vox_src.inverse]
         f_ref = put.feats_ref.float().cpu().numpy()[put.vox_ref.inverse]
@@ -72,7 +73,7 @@ def register(
     if out["status"] == "ok":
         iterations = out.get("refine", {}).get("iterations")
     else:
-        iterations = int(p["safeguard_iterations"])
+        iterations = out["safeguard_iterations"]
     diagnostics = {
         "wsum": out["wsum"],
         "wsum_threshold": float(p["wsum_threshold"]),
@@ -85,6 +86,8 @@ def register(
         diagnostics["refine"] = out["refine"]
     if "safeguard_checkers" in out:
         diagnostics["safeguard_checkers"] = out["safeguard_checkers"]
+    if "safeguard_method" in out:
+        diagnostics["safeguard_method"] = out["safeguard_method"]
     return MethodResult(
         T_ref_src_pred=out["T_ref_src"],
         status=out["status"],
