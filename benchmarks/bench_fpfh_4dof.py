@@ -16,7 +16,8 @@ descriptors outside the timed call (``MethodResult.with_correspondences``), for 
 threaded unless ``OMP_NUM_THREADS`` is set before the run (Open3D's FPFH and RANSAC use
 OpenMP). Both methods compute the same FPFH features; the script also times, in separate
 calls, the features and each method's matching + estimation stage on them, and reports the
-medians of those (information, no target).
+medians of those (information, no target), and the bound those shared features put on any
+speed-up: fpfh's median time over the features' alone (a free estimator).
 
 Targets, one line each, exit status 1 when one is missed: median runtime speed-up of
 ``fpfh_4dof`` over ``fpfh`` >= 10x; recall of ``fpfh_4dof`` >= recall of ``fpfh`` (RRE < 5 deg
@@ -140,6 +141,8 @@ def summarize(rows: list[dict]) -> dict:
             np.median([x["stage_s"] for x in rows if x["method"] == name])
         )
     out["stage_speedup"] = a["median_stage_s"] / b["median_stage_s"]
+    # What any estimator on these features could reach: fpfh's time over the features alone
+    out["speedup_bound"] = a["median_runtime_s"] / out["features_s"]
     return out
 
 
@@ -161,6 +164,11 @@ def main(argv=None) -> int:
         f"stages, timed apart (medians): FPFH features of both clouds {s['features_s']:.3f} s "
         f"(the same for both); matching + estimation fpfh {a['median_stage_s']:.3f} s, "
         f"fpfh_4dof {b['median_stage_s']:.3f} s (stage speed-up {s['stage_speedup']:.2f}x)"
+    )
+    print(
+        f"bound: with the shared features, even a free estimator is at most "
+        f"{s['speedup_bound']:.2f}x faster than fpfh (fpfh {a['median_runtime_s']:.3f} s / "
+        f"features {s['features_s']:.3f} s)"
     )
     speed_ok = s["speedup"] >= SPEEDUP_TARGET
     recall_ok = b["recall"] >= a["recall"]

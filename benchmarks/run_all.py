@@ -2,8 +2,9 @@
 
 Runs each benchmark script in its own process, one after the other (each measures its
 baseline in the same run, single-threaded where it compares methods): the metrics
-(bench_metrics), GICP (bench_gicp), the 4-DoF RANSAC (bench_fpfh_4dof) and the whole
-pipeline (bench_pipeline, from the last default run; ``--run`` to run it first). Prints
+(bench_metrics), GICP (bench_gicp), the 4-DoF RANSAC (bench_fpfh_4dof), the whole
+pipeline (bench_pipeline, from the last default run; ``--run`` to run it first) and the
+full-profile learned models' memory (bench_memory). Prints
 their target lines and a closing count; exits non-zero when any target is missed.
 """
 
@@ -18,7 +19,7 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-BENCHES = ("bench_metrics", "bench_gicp", "bench_fpfh_4dof", "bench_pipeline")
+BENCHES = ("bench_metrics", "bench_gicp", "bench_fpfh_4dof", "bench_pipeline", "bench_memory")
 
 
 def main(argv=None) -> int:

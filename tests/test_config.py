@@ -24,7 +24,11 @@ def _raw(path=DEFAULT):
     return yaml.safe_load(path.read_text())
 
 
-@pytest.mark.parametrize("path", [DEFAULT, TINY, ROOT / "config" / "real-r2sonic.yaml"])
+@pytest.mark.parametrize(
+    "path",
+    [DEFAULT, TINY]
+    + [ROOT / "config" / f for f in ("real-r2sonic.yaml", "paper.yaml", "paper-classical.yaml")],
+)
 def test_shipped_configs_are_valid(path):
     cfg = load_config(path)
     levels = [0.2, 0.6, 1.0] if path == TINY else [0.2, 0.4, 0.6, 0.8, 1.0]
