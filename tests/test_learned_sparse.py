@@ -22,6 +22,7 @@ from mbesreg.learned.sparse import (
     kernel_offsets,
     kernel_volume,
     relu,
+    sparse_conv,
 )
 
 DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
@@ -276,3 +277,44 @@ def test_negative_coordinates_stride_with_floor():
     assert hits.pop((1, 0, 0)) == 2
     assert hits.pop((-1, 0, 0)) == 0
     assert set(hits.values()) == {-1}
+
+
+def _autograd_conv(feats, kernel, kmap, transpose):
+    """The convolution as plain autograd ops (the reference for the hand-written backward)."""
+    out = feats.new_zeros((kmap.n_in if transpose else kmap.n_out, kernel.shape[2]))
+    for k in range(len(kmap)):
+        src, dst = kmap.in_idx[k], kmap.out_idx[k]
+        if transpose:
+            src, dst = dst, src
+        out = out.index_add(0, dst, feats.index_select(0, src) @ kernel[k])
+    return out
+
+
+@pytest.mark.parametrize("transpose", [False, True])
+def test_hand_written_backward_equals_autograd_and_keeps_only_its_inputs(transpose):
+    torch.manual_seed(2)
+    rng = np.random.default_rng(2)
+    xyz = np.unique(rng.integers(0, 12, size=(400, 3)), axis=0)  # a sparse, irregular set
+    coords = torch.from_numpy(np.concatenate([np.zeros((len(xyz), 1), int), xyz], 1))
+    x = SparseTensor.from_coords(coords, torch.zeros(len(coords), 1, dtype=torch.float64))
+    kmap = x.manager.kernel_map(1, 2, 3, "hypercube", 1)  # the stride-2 map
+    n_in = kmap.n_out if transpose else kmap.n_in
+    feats = torch.randn(n_in, 5, dtype=torch.float64, requires_grad=True)
+    kernel = torch.randn(len(kmap), 5, 7, dtype=torch.float64, requires_grad=True)
+    out = sparse_conv(feats, kernel, kmap, transpose=transpose)
+    saved = out.grad_fn.saved_tensors
+    assert len(saved) == 2  # feats and kernel, no gathered rows
+    assert saved[0].data_ptr() == feats.data_ptr() and saved[1].data_ptr() == kernel.data_ptr()
+    ref = _autograd_conv(feats, kernel, kmap, transpose)
+    assert torch.allclose(out, ref, rtol=0, atol=1e-12)
+    g = torch.randn_like(out)
+    got = torch.autograd.grad(out, (feats, kernel), g)
+    want = torch.autograd.grad(ref, (feats, kernel), g)
+    for a, b in zip(got, want, strict=True):
+        assert torch.allclose(a, b, rtol=0, atol=1e-12)
+    # only the kernel needs a gradient (a network's first layer)
+    frozen = feats.detach()
+    (gk,) = torch.autograd.grad(sparse_conv(frozen, kernel, kmap, transpose=transpose), kernel, g)
+    assert torch.allclose(gk, want[1], rtol=0, atol=1e-12)
+    with torch.no_grad():
+        assert sparse_conv(feats, kernel, kmap, transpose=transpose).grad_fn is None

@@ -317,6 +317,70 @@ class SparseTensor:
         return int(self.feats.shape[0])
 
 
+def _pairs(kmap: KernelMap, k: int, transpose: bool) -> tuple[torch.Tensor, torch.Tensor]:
+    """(source rows, destination rows) of offset ``k``, read backwards for ``transpose``."""
+    src, dst = kmap.in_idx[k], kmap.out_idx[k]
+    return (dst, src) if transpose else (src, dst)
+
+
+def _conv_forward(feats, kernel, kmap: KernelMap, transpose: bool) -> torch.Tensor:
+    out = feats.new_zeros((kmap.n_in if transpose else kmap.n_out, kernel.shape[2]))
+    for k in range(len(kmap)):
+        src, dst = _pairs(kmap, k, transpose)
+        if kmap.identity[k]:
+            out += feats @ kernel[k]
+        elif src.numel():
+            out.index_add_(0, dst, feats.index_select(0, src) @ kernel[k])
+    return out
+
+
+class _SparseConvFunction(torch.autograd.Function):
+    """The sparse convolution with a hand-written backward that keeps only its input.
+
+    Autograd through the gather / matmul / scatter loop would keep every offset's gathered
+    input rows for the backward pass (about kernel-neighbours x the input's size per layer);
+    this keeps ``feats`` and ``kernel`` and gathers again in the backward:
+    ``grad_feats[src] += grad_out[dst] @ W[k]^T`` and ``grad_W[k] = feats[src]^T grad_out[dst]``
+    per offset (the same sums, in the same offset order).
+    """
+
+    @staticmethod
+    def forward(ctx, feats, kernel, kmap, transpose):
+        ctx.save_for_backward(feats, kernel)
+        ctx.kmap, ctx.transpose = kmap, transpose
+        return _conv_forward(feats, kernel, kmap, transpose)
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad_out):
+        feats, kernel = ctx.saved_tensors
+        kmap, transpose = ctx.kmap, ctx.transpose
+        need_feats, need_kernel = ctx.needs_input_grad[:2]
+        grad_feats = torch.zeros_like(feats) if need_feats else None
+        grad_kernel = torch.zeros_like(kernel) if need_kernel else None
+        grad_out = grad_out.contiguous()
+        for k in range(len(kmap)):
+            src, dst = _pairs(kmap, k, transpose)
+            if kmap.identity[k]:
+                g, x = grad_out, feats
+            elif src.numel():
+                g, x = (
+                    grad_out.index_select(0, dst),
+                    feats.index_select(0, src) if need_kernel else None,
+                )
+            else:
+                continue
+            if need_feats:
+                gx = g @ kernel[k].T
+                if kmap.identity[k]:
+                    grad_feats += gx
+                else:
+                    grad_feats.index_add_(0, src, gx)
+            if need_kernel:
+                grad_kernel[k] = x.T @ g
+        return grad_feats, grad_kernel, None, None
+
+
 def sparse_conv(
     feats: torch.Tensor,
     kernel: torch.Tensor,
@@ -327,21 +391,15 @@ def sparse_conv(
     """Gather, multiply per offset and scatter-add: the sparse convolution on features.
 
     ``kernel`` is (K, C_in, C_out). With ``transpose`` the map is read output-to-input
-    (the adjoint of the strided convolution that built it).
+    (the adjoint of the strided convolution that built it). Differentiable in ``feats`` and
+    ``kernel`` (once: no double backward); the backward pass keeps only the two inputs,
+    not the gathered rows of every offset.
     """
     if kernel.shape[0] != len(kmap):
         raise ValueError(f"kernel has {kernel.shape[0]} offsets, the map {len(kmap)}")
-    n_out = kmap.n_in if transpose else kmap.n_out
-    out = feats.new_zeros((n_out, kernel.shape[2]))
-    for k in range(len(kmap)):
-        src, dst = kmap.in_idx[k], kmap.out_idx[k]
-        if transpose:
-            src, dst = dst, src
-        if kmap.identity[k]:
-            out = out + feats @ kernel[k]
-        elif src.numel():
-            out.index_add_(0, dst, feats.index_select(0, src) @ kernel[k])
-    return out
+    if torch.is_grad_enabled() and (feats.requires_grad or kernel.requires_grad):
+        return _SparseConvFunction.apply(feats, kernel, kmap, bool(transpose))
+    return _conv_forward(feats, kernel, kmap, bool(transpose))
 
 
 class SparseConv(nn.Module):
