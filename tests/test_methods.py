@@ -49,6 +49,8 @@ CASES = {
     "icp_p2plane": ({"estimation": "point_to_plane"}, 0.5, 0.3),
     "gicp": ({}, 0.3, 0.2),
     "gicp_small": ({}, 0.3, 0.2),
+    "icp_stall": ({"estimation": "point_to_plane", "stall_iterations": 10}, 0.5, 0.3),
+    "gicp_stall": ({"stall_iterations": 10}, 0.3, 0.2),
     "fpfh": ({"ransac_iterations": 20000}, 1.0, 0.5),
     "fpfh_4dof": ({}, 1.0, 0.5),
 }
@@ -56,7 +58,7 @@ CASES = {
 
 @pytest.mark.parametrize("case", sorted(CASES))
 def test_adapter_recovers_a_known_transform(case, pair):
-    adapter = "icp" if case.startswith("icp") else case
+    adapter = "icp" if case.startswith("icp") else case.removesuffix("_stall")
     params, max_rre, max_rte = CASES[case]
     src, ref, T_gt = pair
     res = get_adapter(adapter).register(src, ref, resolve_params(adapter, params), threads=1,
@@ -109,3 +111,26 @@ def test_method_result_validation():
         MethodResult(T_ref_src_pred=np.eye(3))
     with pytest.raises(ValueError, match="come together"):
         MethodResult(T_ref_src_pred=np.eye(4), corr_src=np.arange(3))
+
+
+@pytest.mark.parametrize(
+    ("adapter", "extra"), [("gicp", {}), ("icp", {"estimation": "point_to_plane"})]
+)
+def test_open3d_chunked_run_equals_one_call_and_stall_stop_ends_it(adapter, extra, pair):
+    """Chunks of 10 iterations that never stall give the single 40-iteration call's result
+    (Open3D keeps only the transform between iterations; the points are transformed by the
+    accumulated matrix instead of step by step, hence 1e-6, not bit equality); with the
+    stall test on, the run ends before the cap and says so."""
+    src, ref, _ = pair
+    base = resolve_params(adapter, {**extra, "max_iterations": 40})
+    one = get_adapter(adapter).register(src, ref, base)
+    assert one.iterations is None  # Open3D does not report the count of a single call
+    never = {**base, "stall_iterations": 10, "stall_translation_m": -1.0}
+    chunked = get_adapter(adapter).register(src, ref, never)
+    np.testing.assert_allclose(chunked.T_ref_src_pred, one.T_ref_src_pred, rtol=0, atol=1e-6)
+    assert chunked.iterations == 40
+    assert chunked.diagnostics["stalled"] is False
+    stall = resolve_params(adapter, {**extra, "stall_iterations": 10})
+    stopped = get_adapter(adapter).register(src, ref, stall)
+    assert stopped.diagnostics["stalled"] is True
+    assert 10 <= stopped.iterations < 2000 and stopped.iterations % 10 == 0

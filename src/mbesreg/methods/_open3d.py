@@ -26,3 +26,48 @@ def status_of(result, max_iterations: int | None = None) -> str:
     if len(result.correspondence_set) == 0:
         return "no_correspondences"
     return "ok"
+
+
+#: Parameters of the optional stall stop of the Open3D ICP/GICP adapters (0 = off).
+STALL_DEFAULTS = {"stall_iterations": 0, "stall_translation_m": 0.01, "stall_rotation_deg": 0.02}
+
+
+def run_in_chunks(step, params: dict):
+    """Run an Open3D ICP variant, optionally in chunks with a stall stop.
+
+    ``step(T_init, n)`` runs ``n`` iterations of the registration from ``T_init`` and
+    returns Open3D's result. With ``params["stall_iterations"]`` 0 (the authors' way) it is
+    one call of ``max_iterations``. Otherwise the iterations run in chunks of
+    ``stall_iterations``, each from where the last ended, and stop when a chunk moved the
+    estimate by less than ``stall_translation_m`` and ``stall_rotation_deg`` (the same
+    test as ``gicp_small``), or at ``max_iterations``. Open3D keeps no state between
+    iterations but the transform (covariances and normals are fixed by the caller), so a
+    chunked run that never stalls equals the single call (tested).
+
+    Returns ``(result, iterations, stalled)``; ``iterations`` is ``None`` for a single call
+    (Open3D does not report how many it ran).
+    """
+    from ..geometry import invert_transform, rotation_angle_deg
+
+    max_it = int(params["max_iterations"])
+    chunk = int(params["stall_iterations"])
+    if chunk <= 0:
+        return step(np.eye(4), max_it), None, False
+    T = np.eye(4)
+    done = 0
+    res = None
+    while done < max_it:
+        n = min(chunk, max_it - done)
+        res = step(T, n)
+        done += n
+        T_new = np.asarray(res.transformation)
+        moved = invert_transform(T) @ T_new
+        T = T_new
+        if len(res.correspondence_set) == 0:
+            break
+        if (
+            np.linalg.norm(moved[:3, 3]) < params["stall_translation_m"]
+            and rotation_angle_deg(moved[:3, :3]) < params["stall_rotation_deg"]
+        ):
+            return res, done, True
+    return res, done, False

@@ -4,13 +4,19 @@ Parameters (defaults as the authors ran them): ``estimation`` ``point_to_point``
 ``point_to_plane``; ``max_correspondence_distance_m`` 1.5; ``max_iterations`` 2000;
 ``relative_fitness`` / ``relative_rmse`` 1e-6 (Open3D's defaults); point-to-plane normals
 from ``normal_radius_m`` 3 m / ``normal_max_nn`` 30 neighbours on both clouds.
+
+``stall_iterations`` > 0 (off by default: not the authors' way) runs the iterations in
+chunks and stops when a chunk moved the estimate by less than ``stall_translation_m`` and
+``stall_rotation_deg`` (:func:`mbesreg.methods._open3d.run_in_chunks`): Open3D's own test
+(absolute change of fitness and RMSE below 1e-6) rarely fires on noisy bathymetry, so the
+authors' runs usually take all 2000 iterations. ``iterations`` is then the number run.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from ._open3d import estimate_normals, point_cloud, status_of
+from ._open3d import STALL_DEFAULTS, estimate_normals, point_cloud, run_in_chunks, status_of
 from .base import MethodResult
 
 DEFAULTS = {
@@ -21,6 +27,7 @@ DEFAULTS = {
     "relative_rmse": 1e-6,
     "normal_radius_m": 3.0,
     "normal_max_nn": 30,
+    **STALL_DEFAULTS,
 }
 
 
@@ -39,18 +46,26 @@ def register(points_src, points_ref, params, *, threads=1, context=None) -> Meth
         est = reg.TransformationEstimationPointToPlane()
     else:
         raise ValueError(f"unknown ICP estimation {params['estimation']!r}")
-    crit = reg.ICPConvergenceCriteria(
-        relative_fitness=params["relative_fitness"],
-        relative_rmse=params["relative_rmse"],
-        max_iteration=int(params["max_iterations"]),
-    )
-    res = reg.registration_icp(
-        src, ref, params["max_correspondence_distance_m"], np.eye(4), est, crit
-    )
+
+    def step(T_init, n):
+        crit = reg.ICPConvergenceCriteria(
+            relative_fitness=params["relative_fitness"],
+            relative_rmse=params["relative_rmse"],
+            max_iteration=int(n),
+        )
+        return reg.registration_icp(
+            src, ref, params["max_correspondence_distance_m"], T_init, est, crit
+        )
+
+    res, iterations, stalled = run_in_chunks(step, params)
+    diagnostics = {"n_correspondences": len(res.correspondence_set)}
+    if iterations is not None:
+        diagnostics["stalled"] = stalled
     return MethodResult(
         T_ref_src_pred=np.asarray(res.transformation),
         status=status_of(res),
+        iterations=iterations,
         fitness=float(res.fitness),
         inlier_rmse=float(res.inlier_rmse),
-        diagnostics={"n_correspondences": len(res.correspondence_set)},
+        diagnostics=diagnostics,
     )

@@ -1,0 +1,117 @@
+"""What the opt-in stall stop saves Open3D's GICP and point-to-plane ICP (information for
+performance target 4; no target of its own).
+
+Run as ``.venv/bin/python benchmarks/bench_open3d_stall.py [--pairs N]``: on the default
+config's test pairs (every level, or the first N pairs of each), single-threaded, in the
+same run, each of ``gicp`` and ``icp`` point-to-plane twice: as the authors ran them (one
+call of 2000 iterations, Open3D's own convergence test) and with ``stall_iterations: 25``
+(chunks of 25 iterations, stop when a chunk moved the estimate by less than 1 cm and
+0.02 deg). Prints per method the median runtime of both, the speed-up, the recall over all
+pairs of both (RRE < 5 deg, RTE < 10 m, a protocol failure counts as a miss), the largest
+difference between the two runs' translations, and the paper-scale single-core hours of
+both (median x 4720 pairs). :func:`run` returns one dict per method.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[_var] = "1"
+
+import argparse  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _common import default_test_pairs, median, timed  # noqa: E402
+
+from mbesreg.methods import get_adapter, protocol_success, resolve_params  # noqa: E402
+from mbesreg.metrics import is_recalled, transformation_errors  # noqa: E402
+
+PAPER_TEST_PAIRS = 4720
+STALL = {"stall_iterations": 25}
+METHODS = {"gicp": ("gicp", {}), "icp_p2plane": ("icp", {"estimation": "point_to_plane"})}
+
+
+def run(n_pairs: int | None = None, *, verbose: bool = False) -> list[dict]:
+    """Both variants of both methods on the same pairs; one summary dict per method."""
+    times = {m: {"authors": [], "stall": []} for m in METHODS}
+    hits = {m: {"authors": 0, "stall": 0} for m in METHODS}
+    shift = {m: 0.0 for m in METHODS}
+    iterations = {m: [] for m in METHODS}
+    total = 0
+    with tempfile.TemporaryDirectory() as tmp:
+        levels, source = default_test_pairs(Path(tmp))
+        for data in levels:
+            rows = range(len(data)) if n_pairs is None else range(min(n_pairs, len(data)))
+            for j in rows:
+                src, ref = np.asarray(data.src[j]), np.asarray(data.ref[j])
+                T_gt = data.T_ref_src_gt(j)
+                total += 1
+                for m, (adapter, extra) in METHODS.items():
+                    T = {}
+                    for variant, more in (("authors", {}), ("stall", STALL)):
+                        params = resolve_params(adapter, {**extra, **more})
+                        res, dt = timed(get_adapter(adapter).register, src, ref, params)
+                        times[m][variant].append(dt)
+                        e = transformation_errors(res.T_ref_src_pred, T_gt)
+                        ok = protocol_success(res.T_ref_src_pred)
+                        hits[m][variant] += bool(ok and is_recalled(e["rre_deg"], e["rte_m"]))
+                        T[variant] = res.T_ref_src_pred
+                        if variant == "stall":
+                            iterations[m].append(res.iterations)
+                    d = float(np.linalg.norm(T["authors"][:3, 3] - T["stall"][:3, 3]))
+                    shift[m] = max(shift[m], d)
+                    if verbose:
+                        a_s, s_s = times[m]["authors"][-1], times[m]["stall"][-1]
+                        print(f"  pair {total} {m}: {a_s:.2f} s vs {s_s:.2f} s "
+                              f"({iterations[m][-1]} iterations), translation difference "
+                              f"{d:.3f} m", flush=True)  # fmt: skip
+    out = []
+    for m in METHODS:
+        a, s = median(times[m]["authors"]), median(times[m]["stall"])
+        out.append(
+            {
+                "method": m,
+                "pairs": total,
+                "source": source,
+                "median_s": {"authors": a, "stall": s},
+                "speedup": a / s,
+                "recall": {v: hits[m][v] / total for v in ("authors", "stall")},
+                "max_translation_difference_m": shift[m],
+                "median_iterations_stall": median(iterations[m]),
+                "paper_core_hours": {
+                    "authors": a * PAPER_TEST_PAIRS / 3600,
+                    "stall": s * PAPER_TEST_PAIRS / 3600,
+                },
+            }
+        )
+    return out
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
+    parser.add_argument("--pairs", type=int, default=None, help="pairs per level (all)")
+    parser.add_argument("--verbose", action="store_true")
+    args = parser.parse_args(argv)
+    for r in run(args.pairs, verbose=args.verbose):
+        print(
+            f"{r['method']} with stall_iterations 25 vs the authors' 2000-iteration run: "
+            f"{r['speedup']:.1f}x faster (median {r['median_s']['stall']:.3f} s vs "
+            f"{r['median_s']['authors']:.3f} s per pair, median {r['median_iterations_stall']:.0f}"
+            f" iterations); recall {100 * r['recall']['stall']:.1f} % vs "
+            f"{100 * r['recall']['authors']:.1f} %; translations differ by at most "
+            f"{r['max_translation_difference_m']:.3f} m; paper scale "
+            f"{r['paper_core_hours']['stall']:.2f} vs {r['paper_core_hours']['authors']:.2f} "
+            f"core-hours ({r['pairs']} pairs, {r['source']})"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
