@@ -2,7 +2,8 @@
 
 Runs each benchmark script in its own process, one after the other (each measures its
 baseline in the same run, single-threaded where it compares methods): the metrics
-(bench_metrics), GICP (bench_gicp), the 4-DoF RANSAC (bench_fpfh_4dof), the whole
+(bench_metrics), GICP (bench_gicp), the 4-DoF RANSAC (bench_fpfh_4dof), the opt-in stall
+stop of Open3D's ICP/GICP (bench_open3d_stall, 4 pairs per level; information), the whole
 pipeline (bench_pipeline, from the last default run; ``--run`` to run it first) and the
 full-profile learned models' memory (bench_memory). Prints
 their target lines and a closing count; exits non-zero when any target is missed.
@@ -19,7 +20,16 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-BENCHES = ("bench_metrics", "bench_gicp", "bench_fpfh_4dof", "bench_pipeline", "bench_memory")
+BENCHES = (
+    "bench_metrics",
+    "bench_gicp",
+    "bench_fpfh_4dof",
+    "bench_open3d_stall",
+    "bench_pipeline",
+    "bench_memory",
+)
+#: Extra arguments per script.
+ARGS = {"bench_open3d_stall": ["--pairs", "4"]}
 
 
 def main(argv=None) -> int:
@@ -31,7 +41,7 @@ def main(argv=None) -> int:
           f"python {platform.python_version()}")  # fmt: skip
     failed = []
     for name in args.only or BENCHES:
-        extra = ["--run"] if name == "bench_pipeline" and args.run else []
+        extra = ["--run"] if name == "bench_pipeline" and args.run else list(ARGS.get(name, []))
         t0 = time.perf_counter()
         p = subprocess.run([sys.executable, str(HERE / f"{name}.py"), *extra],
                            capture_output=True, text=True, check=False)  # fmt: skip
