@@ -55,6 +55,19 @@ def rotation_angle_deg(R: np.ndarray) -> float:
     return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
 
 
+def step_within(
+    T_before: np.ndarray, T_after: np.ndarray, translation_m: float, rotation_deg: float
+) -> bool:
+    """Whether going from ``T_before`` to ``T_after`` (two estimates of the same
+    ``T_ref_src``) moves less than ``translation_m`` and rotates less than ``rotation_deg``
+    (the step ``T_before^-1 T_after``; the stall test of the iterative adapters)."""
+    step = invert_transform(T_before) @ np.asarray(T_after, dtype=np.float64)
+    return bool(
+        np.linalg.norm(step[:3, 3]) < translation_m
+        and rotation_angle_deg(step[:3, :3]) < rotation_deg
+    )
+
+
 def as_matrix16(T: np.ndarray) -> np.ndarray:
     """A 4x4 transform as 16 float64 values, row-major (the parquet column layout)."""
     T = np.asarray(T, dtype=np.float64)

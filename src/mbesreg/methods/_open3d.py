@@ -47,7 +47,7 @@ def run_in_chunks(step, params: dict):
     Returns ``(result, iterations, stalled)``; ``iterations`` is ``None`` for a single call
     (Open3D does not report how many it ran).
     """
-    from ..geometry import invert_transform, rotation_angle_deg
+    from ..geometry import step_within
 
     max_it = int(params["max_iterations"])
     chunk = int(params["stall_iterations"])
@@ -60,14 +60,28 @@ def run_in_chunks(step, params: dict):
         n = min(chunk, max_it - done)
         res = step(T, n)
         done += n
-        T_new = np.asarray(res.transformation)
-        moved = invert_transform(T) @ T_new
-        T = T_new
+        T_before, T = T, np.asarray(res.transformation)
         if len(res.correspondence_set) == 0:
             break
-        if (
-            np.linalg.norm(moved[:3, 3]) < params["stall_translation_m"]
-            and rotation_angle_deg(moved[:3, :3]) < params["stall_rotation_deg"]
-        ):
+        if step_within(T_before, T, params["stall_translation_m"], params["stall_rotation_deg"]):
             return res, done, True
     return res, done, False
+
+
+def icp_method_result(res, iterations: int | None, stalled: bool):
+    """The :class:`~mbesreg.methods.base.MethodResult` of an Open3D ICP/GICP result, with
+    :func:`run_in_chunks`' ``iterations`` (``None`` for a single call) and ``stalled``
+    (in the diagnostics of a chunked run)."""
+    from .base import MethodResult
+
+    diagnostics = {"n_correspondences": len(res.correspondence_set)}
+    if iterations is not None:
+        diagnostics["stalled"] = stalled
+    return MethodResult(
+        T_ref_src_pred=np.asarray(res.transformation),
+        status=status_of(res),
+        iterations=iterations,
+        fitness=float(res.fitness),
+        inlier_rmse=float(res.inlier_rmse),
+        diagnostics=diagnostics,
+    )

@@ -16,9 +16,7 @@ stalls equals the single call (tested). ``iterations`` is then the number run.
 
 from __future__ import annotations
 
-import numpy as np
-
-from ._open3d import STALL_DEFAULTS, point_cloud, run_in_chunks, status_of
+from ._open3d import STALL_DEFAULTS, icp_method_result, point_cloud, run_in_chunks
 from .base import MethodResult
 
 DEFAULTS = {
@@ -57,15 +55,4 @@ def register(points_src, points_ref, params, *, threads=1, context=None) -> Meth
             ),
         )
 
-    res, iterations, stalled = run_in_chunks(step, params)
-    diagnostics = {"n_correspondences": len(res.correspondence_set)}
-    if iterations is not None:
-        diagnostics["stalled"] = stalled
-    return MethodResult(
-        T_ref_src_pred=np.asarray(res.transformation),
-        status=status_of(res),
-        iterations=iterations,
-        fitness=float(res.fitness),
-        inlier_rmse=float(res.inlier_rmse),
-        diagnostics=diagnostics,
-    )
+    return icp_method_result(*run_in_chunks(step, params))

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..geometry import invert_transform, rotation_angle_deg
+from ..geometry import step_within
 from .base import MethodResult
 
 DEFAULTS = {
@@ -64,8 +64,7 @@ def register(points_src, points_ref, params, *, threads=1, context=None) -> Meth
             rotation_epsilon=params["rotation_epsilon_rad"],
             translation_epsilon=params["translation_epsilon_m"],
         )
-        step = invert_transform(T) @ np.asarray(res.T_target_source)
-        T = np.asarray(res.T_target_source)
+        T_before, T = T, np.asarray(res.T_target_source)
         total += max(int(res.iterations), 1)
         if res.num_inliers == 0:
             status = "no_correspondences"
@@ -73,10 +72,7 @@ def register(points_src, points_ref, params, *, threads=1, context=None) -> Meth
         if res.converged:
             status = "ok"
             break
-        if (
-            np.linalg.norm(step[:3, 3]) < params["stall_translation_m"]
-            and rotation_angle_deg(step[:3, :3]) < params["stall_rotation_deg"]
-        ):
+        if step_within(T_before, T, params["stall_translation_m"], params["stall_rotation_deg"]):
             status = "ok"  # stalled: updates oscillate below the stall tolerances
             break
     n_in = int(res.num_inliers) if res is not None else 0
