@@ -6,6 +6,7 @@ pairs), so the benchmarks measure the methods on the clouds the workflow gives t
 
 from __future__ import annotations
 
+import csv
 import statistics
 import time
 from pathlib import Path
@@ -84,3 +85,34 @@ def timed(fn, *args, **kwargs):
 
 def median(values) -> float:
     return float(statistics.median(values)) if values else float("nan")
+
+
+def print_targets(results: list[dict]) -> int:
+    """Print one line per target dict (``target``, ``value``, ``unit``, ``goal``, ``ok``,
+    ``detail``); the exit status: 0 when every target is met, else 1."""
+    for r in results:
+        print(f"{r['target']}: {r['value']:.2f} {r['unit']} (target {r['goal']}) "
+              f"{'PASS' if r['ok'] else 'MISS'} - {r['detail']}")  # fmt: skip
+    return 0 if all(r["ok"] for r in results) else 1
+
+
+def job_records(results: Path) -> list[dict]:
+    """The last record of every Snakemake ``benchmark:`` file of a run's ``results/<survey>``:
+    ``job`` (its path under ``benchmarks/``, no suffix), ``s``, ``max_rss_mb`` (0 when not
+    recorded: empty, ``-`` or ``NA``) and ``end`` (the file's mtime)."""
+    rows = []
+    for f in sorted((results / "benchmarks").rglob("*.tsv")):
+        with open(f) as fh:
+            rec = list(csv.DictReader(fh, delimiter="\t"))
+        if rec:
+            r = rec[-1]
+            rss = r["max_rss"]
+            rows.append(
+                {
+                    "job": str(f.relative_to(results / "benchmarks").with_suffix("")),
+                    "s": float(r["s"]),
+                    "max_rss_mb": float(rss) if rss not in ("", "-", "NA") else 0.0,
+                    "end": f.stat().st_mtime,
+                }
+            )
+    return rows

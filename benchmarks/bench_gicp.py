@@ -24,7 +24,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _common import default_test_pairs, median, timed  # noqa: E402
+from _common import default_test_pairs, median, print_targets, timed  # noqa: E402
 
 from mbesreg.methods import get_adapter, protocol_success, resolve_params  # noqa: E402
 from mbesreg.metrics import is_recalled, transformation_errors  # noqa: E402
@@ -89,10 +89,7 @@ def main(argv=None) -> int:
     parser.add_argument("--verbose", action="store_true")
     args = parser.parse_args(argv)
     results = run(args.pairs, verbose=args.verbose)
-    for r in results:
-        print(f"{r['target']}: {r['value']:.2f} {r['unit']} (target {r['goal']}) "
-              f"{'PASS' if r['ok'] else 'MISS'} - {r['detail']}")  # fmt: skip
-    return 0 if all(r["ok"] for r in results) else 1
+    return print_targets(results)
 
 
 if __name__ == "__main__":

@@ -29,7 +29,6 @@ config) it first prints the largest peak RSS per rule from that run's Snakemake
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import resource
 import subprocess
@@ -40,6 +39,7 @@ from collections import defaultdict
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
 RSS_TARGET_MB = 2048.0
 CASES = ("fcgf_train", "dgr_train", "fcgf_predict", "dgr_predict")
 LABELS = {
@@ -110,7 +110,6 @@ def measure(directory: Path, timeout_s: float) -> list[dict]:
     A case still running after ``timeout_s`` is stopped; its row then holds the peak RSS
     reached so far (a lower bound) and ``stopped_after_s``.
     """
-    sys.path.insert(0, str(HERE))
     from _common import make_pairs
 
     make_pairs(directory, 10, 0.8)
@@ -140,17 +139,13 @@ def measure(directory: Path, timeout_s: float) -> list[dict]:
 
 def from_results(results: Path) -> list[dict]:
     """Largest peak RSS per rule in a finished run's ``benchmarks/`` records."""
+    from _common import job_records
+
     best: dict[str, tuple[float, str]] = defaultdict(lambda: (0.0, ""))
-    for f in sorted((results / "benchmarks").rglob("*.tsv")):
-        rel = f.relative_to(results / "benchmarks")
-        with open(f) as fh:
-            rec = list(csv.DictReader(fh, delimiter="\t"))
-        if not rec or rec[-1]["max_rss"] in ("", "-", "NA"):
-            continue
-        rule = rel.parts[0].removesuffix(".tsv")
-        rss = float(rec[-1]["max_rss"])
-        if rss > best[rule][0]:
-            best[rule] = (rss, str(rel.with_suffix("")))
+    for job in job_records(results):
+        rule = job["job"].split("/")[0]
+        if job["max_rss_mb"] > best[rule][0]:
+            best[rule] = (job["max_rss_mb"], job["job"])
     return [{"case": f"{rule} (largest: {job})", "max_rss_mb": rss} for rule, (rss, job) in
             sorted(best.items())]  # fmt: skip
 

@@ -18,7 +18,6 @@ Prints one line per target:
 from __future__ import annotations
 
 import argparse
-import csv
 import subprocess
 import sys
 import tempfile
@@ -27,6 +26,10 @@ from pathlib import Path
 
 import pandas as pd
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _common import job_records, print_targets
+
 ROOT = Path(__file__).resolve().parents[1]
 PAPER_TEST_PAIRS = 4720
 CORES = 2
@@ -34,24 +37,6 @@ CLASSICAL = ("icp_p2p", "icp_p2plane", "gicp", "gicp_small", "fpfh", "fpfh_4dof"
 WALL_TARGET_S = 600.0
 PAPER_TARGET_S = 3600.0
 RSS_TARGET_MB = 2048.0
-
-
-def _benchmarks(results: Path) -> list[dict]:
-    rows = []
-    for f in sorted((results / "benchmarks").rglob("*.tsv")):
-        with open(f) as fh:
-            rec = list(csv.DictReader(fh, delimiter="\t"))
-        if rec:
-            r = rec[-1]
-            rows.append(
-                {
-                    "job": str(f.relative_to(results / "benchmarks").with_suffix("")),
-                    "s": float(r["s"]),
-                    "max_rss_mb": float(r["max_rss"]) if r["max_rss"] not in ("", "-") else 0.0,
-                    "end": f.stat().st_mtime,
-                }
-            )
-    return rows
 
 
 def _wall_from_jobs(jobs: list[dict]) -> float:
@@ -82,7 +67,7 @@ def run(do_run: bool = False) -> list[dict]:
 
 
 def _measure(results: Path, wall: float | None, how: str) -> list[dict]:
-    jobs = _benchmarks(results)
+    jobs = job_records(results)
     if wall is None:
         wall = _wall_from_jobs(jobs)
     rss = max(jobs, key=lambda j: j["max_rss_mb"])
@@ -134,10 +119,7 @@ def main(argv=None) -> int:
     parser.add_argument("--run", action="store_true", help="run the default benchmark first")
     args = parser.parse_args(argv)
     results = run(args.run)
-    for r in results:
-        print(f"{r['target']}: {r['value']:.2f} {r['unit']} (target {r['goal']}) "
-              f"{'PASS' if r['ok'] else 'MISS'} - {r['detail']}")  # fmt: skip
-    return 0 if all(r["ok"] for r in results) else 1
+    return print_targets(results)
 
 
 if __name__ == "__main__":
