@@ -53,6 +53,18 @@ def build_small_survey(root: Path) -> Survey:
     return s
 
 
+@pytest.fixture
+def one_torch_thread():
+    """One torch thread for the test (restored after): the learned-method modules use it
+    (``pytestmark``) so their numbers do not depend on the machine's core count."""
+    import torch
+
+    prev = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(prev)
+
+
 @pytest.fixture(scope="session")
 def small_survey(tmp_path_factory) -> Survey:
     return build_small_survey(tmp_path_factory.mktemp("small_survey"))

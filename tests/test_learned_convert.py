@@ -15,13 +15,8 @@ from mbesreg.learned.dgr import DGRModel, build_dgr, correspondence_input, putat
 from mbesreg.learned.fcgf import ResUNet, batched_input, build_fcgf, count_parameters
 from mbesreg.learned.sparse import HYPERCROSS, HYPERCUBE, SparseTensor
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    prev = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(prev)
+# every test of this module on one torch thread (conftest.one_torch_thread)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _me_resunet_state(channels, tr, *, k_conv1, k_block, c_in=1, c_out=32, seed=0):

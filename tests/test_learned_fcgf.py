@@ -18,13 +18,8 @@ from mbesreg.learned.train import train
 from mbesreg.methods import fcgf as fcgf_method
 from mbesreg.methods.base import MethodContext, MethodResult
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    prev = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(prev)
+# every test of this module on one torch thread (conftest.one_torch_thread)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _errors(T_pred, T_gt):

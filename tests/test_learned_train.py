@@ -15,13 +15,8 @@ from mbesreg.learned.checkpoint import load_checkpoint
 from mbesreg.learned.data import ArrayPairs, ZarrPairs, as_pair_set, make_synthetic_pair
 from mbesreg.learned.train import default_params, resolve_device, resolve_params, train
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    prev = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(prev)
+# every test of this module on one torch thread (conftest.one_torch_thread)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _pairs(n, seed0=10):
