@@ -12,7 +12,7 @@ thread) on paper-like pairs (the project's own pipeline: 7000 + 7000-point cloud
 0.8), on the CPU, the worst case for host memory (on a GPU the weights and activations sit in
 device memory). The child's peak RSS is read from ``/proc`` while it runs; a case still
 running after ``--timeout`` seconds is stopped and its line gives the peak reached so far
-("at least"):
+("at least"; ``INCOMPLETE``, not a pass, when that is still below the target):
 
 * ``fcgf train``: one full-profile FCGF training step (batch 4, all points) and a one-pair
   validation, i.e. ``train("fcgf", ..., profile full, epochs 1)``;
@@ -169,12 +169,15 @@ def main(argv=None) -> int:
         rows += measure(Path(tmp), args.timeout)
     ok = True
     for r in rows:
-        good = r["max_rss_mb"] < RSS_TARGET_MB
-        ok &= good
+        stopped = "stopped_after_s" in r
+        below = r["max_rss_mb"] < RSS_TARGET_MB
+        # a stopped case gives a lower bound: above the target it is a miss, below unknown
+        verdict = "INCOMPLETE" if stopped and below else ("PASS" if below else "MISS")
+        ok &= verdict == "PASS"
         extra = {k: v for k, v in r.items() if k not in ("case", "max_rss_mb")}
-        at_least = ">= " if "stopped_after_s" in r else ""
+        at_least = ">= " if stopped else ""
         print(f"peak RSS {r['case']}: {at_least}{r['max_rss_mb']:.0f} MB (target < "
-              f"{RSS_TARGET_MB:g} MB) {'PASS' if good else 'MISS'}"
+              f"{RSS_TARGET_MB:g} MB) {verdict}"
               f"{' ' + str(extra) if extra else ''}", flush=True)  # fmt: skip
     return 0 if ok else 1
 
