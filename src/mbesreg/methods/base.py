@@ -96,6 +96,17 @@ class MethodResult:
         return self
 
 
+def with_defaults(method: str, defaults: dict, params: dict | None) -> dict:
+    """``defaults`` updated with ``params``; unknown keys raise ``ValueError`` naming
+    ``method`` (the check of an adapter called directly, without the runner's
+    :func:`mbesreg.methods.resolve_params`)."""
+    p = {**defaults, **(params or {})}
+    unknown = sorted(set(p) - set(defaults))
+    if unknown:
+        raise ValueError(f"unknown {method} parameters: {unknown}")
+    return p
+
+
 def protocol_success(T_ref_src_pred: np.ndarray, *, baseline: bool = False) -> bool:
     """The paper's success rule: a returned transform other than identity (``allclose``).
 

@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from mbesreg.learned.dgr import DGR_REGISTRATION_DEFAULTS
-from mbesreg.methods.base import MethodContext, MethodResult
+from mbesreg.methods.base import MethodContext, MethodResult, with_defaults
 
 __all__ = ["DEFAULTS", "DEFAULT_PARAMS", "features", "load_model", "register"]
 
@@ -50,10 +50,7 @@ def register(
     from mbesreg.learned.dgr import DGRModel, putative_correspondences, register_dgr
     from mbesreg.learned.ransac import seed_open3d
 
-    p = {**DEFAULT_PARAMS, **(params or {})}
-    unknown = sorted(set(p) - set(DEFAULT_PARAMS))
-    if unknown:
-        raise ValueError(f"unknown dgr parameters: {unknown}")
+    p = with_defaults("dgr", DEFAULT_PARAMS, params)
     model = context.model if context is not None else None
     if not isinstance(model, DGRModel):
         raise TypeError("dgr needs context.model = a loaded DGR model (mbesreg.learned.load_model)")

@@ -28,7 +28,7 @@ import time
 import numpy as np
 import torch
 
-from mbesreg.methods.base import MethodContext, MethodResult
+from mbesreg.methods.base import MethodContext, MethodResult, with_defaults
 
 __all__ = ["DEFAULTS", "DEFAULT_PARAMS", "features", "load_model", "register"]
 
@@ -51,14 +51,6 @@ DEFAULT_PARAMS: dict = {
 
 #: The adapter interface's name for the defaults (:func:`mbesreg.methods.resolve_params`).
 DEFAULTS = DEFAULT_PARAMS
-
-
-def _resolve(params: dict | None) -> dict:
-    p = {**DEFAULT_PARAMS, **(params or {})}
-    unknown = sorted(set(p) - set(DEFAULT_PARAMS))
-    if unknown:
-        raise ValueError(f"unknown fcgf parameters: {unknown}")
-    return p
 
 
 def _fcgf_model(context: MethodContext | None):
@@ -85,7 +77,7 @@ def register(
     from mbesreg.learned.fcgf import extract_features
     from mbesreg.learned.ransac import ransac_on_feature_matching, seed_open3d
 
-    p = _resolve(params)
+    p = with_defaults("fcgf", DEFAULT_PARAMS, params)
     model = _fcgf_model(context)
     seed = context.seed if context is not None else 0
     prev_threads = torch.get_num_threads()
