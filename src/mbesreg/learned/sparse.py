@@ -4,9 +4,11 @@ A :class:`SparseTensor` is a set of occupied voxels with one feature row each. I
 coordinates are integer rows ``(batch, c_1, ..., c_D)`` in units of the finest voxel (at
 1 m voxels, metres rounded down); a tensor at *tensor stride* ``s`` has coordinates that are
 multiples of ``s`` (MinkowskiEngine's convention). The coordinate sets of one input, at
-every stride, and the kernel maps between them live in a :class:`CoordinateManager`, shared
-by every tensor derived from that input, so each kernel map is built once per cloud (per
-forward pass) and reused by all layers, the transposed convolutions and the backward pass.
+every stride, and the kernel maps between them live in a
+:class:`~mbesreg.learned.kernel_map.CoordinateManager`, shared by every tensor derived from
+that input, so each kernel map is built once per cloud (per forward pass) and reused by all
+layers, the transposed convolutions and the backward pass (offset order, look-up and map
+layout: :mod:`mbesreg.learned.kernel_map`).
 
 Convolution (as MinkowskiEngine computes it)::
 
@@ -22,16 +24,22 @@ On a fully occupied grid this is ``torch.nn.functional.conv3d`` (``padding = K /
 ``(x, y, z)``, and the transposed convolution is ``conv_transpose3d`` with
 ``weight[c_in, c_out, i_x, i_y, i_z] = W[k, c_in, c_out]`` (tested).
 
-Kernel offsets follow MinkowskiEngine (``kernel_region.hpp``):
+Two evaluations of the same sum (:func:`sparse_conv` picks one per call, see
+:func:`conv_method`):
 
-* hypercube, odd size ``K``: flat index ``k = i_1 + K i_2 + K^2 i_3 + ...`` (the first spatial
-  axis, x, runs fastest), offset ``i_d - K // 2`` along axis ``d``;
-* hypercross, odd size ``K`` (volume ``1 + D (K - 1)``): index 0 is the centre, then for each
-  axis in order the offsets ``+1, ..., +r, -r, ..., -1`` (``r = K // 2``).
+* ``"im2col"``: gather the input rows of the (N_out, K) neighbour matrix (a zero row for
+  missing neighbours) into an (N_out, K C_in) matrix and multiply it once by ``W`` viewed as
+  (K C_in, C_out), in chunks of output rows; the input gradient is the same product over
+  the adjoint matrix with ``W`` transposed per offset (no scatter);
+* ``"offsets"``: per group of consecutive kernel offsets, one gather of the pairs' input
+  rows, one product with ``W[k]`` per offset into a shared buffer and one ``index_add_``
+  into the output (a centre offset of a stride-1 kernel is a plain product); the sums run
+  in the offset order of the pre-optimisation per-offset loop (the same bits). The usual
+  choice on 2.5-D surfaces and for the sparse maps of 6-D hypercubes.
 
-Neighbour look-up hashes each coordinate row to one int64 key (mixed radix over the
-coordinate box of the set), sorts the keys once per coordinate set and finds queries with
-``torch.searchsorted``. Everything runs on the device of the coordinates (CPU or CUDA).
+Both keep only ``feats`` and ``kernel`` for the backward pass and gather again there, and
+skip deterministic mode's NaN fill of their buffers
+(:func:`~mbesreg.learned.kernel_map.no_nan_fill`).
 """
 
 from __future__ import annotations
@@ -42,6 +50,16 @@ from dataclasses import dataclass, field
 import torch
 from torch import nn
 
+from .kernel_map import (
+    HYPERCROSS,
+    HYPERCUBE,
+    CoordinateManager,
+    KernelMap,
+    kernel_offsets,
+    kernel_volume,
+    no_nan_fill,
+)
+
 __all__ = [
     "HYPERCROSS",
     "HYPERCUBE",
@@ -51,6 +69,7 @@ __all__ = [
     "SparseConv",
     "SparseTensor",
     "cat",
+    "conv_method",
     "global_avg_pool",
     "global_max_pool",
     "global_sum_pool",
@@ -60,217 +79,14 @@ __all__ = [
     "sparse_conv",
 ]
 
-HYPERCUBE = "hypercube"
-HYPERCROSS = "hypercross"
-_REGIONS = (HYPERCUBE, HYPERCROSS)
-
-# Queries per look-up chunk when building kernel maps (bounds the temporary memory).
-_QUERY_CHUNK = 1 << 20
-
-
-def kernel_volume(dimension: int, kernel_size: int, region: str = HYPERCUBE) -> int:
-    """Number of kernel offsets of a ``kernel_size`` kernel in ``dimension`` dimensions."""
-    if region == HYPERCUBE:
-        return kernel_size**dimension
-    if region == HYPERCROSS:
-        return 1 + dimension * (kernel_size - 1)
-    raise ValueError(f"unknown kernel region {region!r}; use one of {_REGIONS}")
-
-
-def kernel_offsets(dimension: int, kernel_size: int, region: str = HYPERCUBE) -> torch.Tensor:
-    """Kernel offsets in MinkowskiEngine's order, as a (kernel volume, D) int64 tensor.
-
-    Offsets are in units of the input tensor stride (multiply by it to get voxel units).
-    Only odd kernel sizes are supported (MinkowskiEngine anchors even kernels differently).
-    """
-    if kernel_size < 1 or kernel_size % 2 == 0:
-        raise ValueError(f"kernel_size must be odd and >= 1, got {kernel_size}")
-    if dimension < 1:
-        raise ValueError(f"dimension must be >= 1, got {dimension}")
-    r = kernel_size // 2
-    if region == HYPERCUBE:
-        flat = torch.arange(kernel_size**dimension, dtype=torch.int64)
-        cols = [(flat // kernel_size**d) % kernel_size - r for d in range(dimension)]
-        return torch.stack(cols, dim=1)
-    if region == HYPERCROSS:
-        rows = [[0] * dimension]
-        for axis in range(dimension):
-            for ind in range(kernel_size - 1):
-                step = ind + 1 if ind < r else ind - 2 * r
-                row = [0] * dimension
-                row[axis] = step
-                rows.append(row)
-        return torch.tensor(rows, dtype=torch.int64).reshape(-1, dimension)
-    raise ValueError(f"unknown kernel region {region!r}; use one of {_REGIONS}")
-
-
-@dataclass
-class KernelMap:
-    """Pairs (input row, output row) per kernel offset of one convolution.
-
-    ``in_idx[k]`` / ``out_idx[k]`` are int64 index tensors of equal length; ``identity[k]``
-    marks an offset that maps every row onto itself (the centre of a stride-1 kernel), which
-    the convolution evaluates as a plain matrix product.
-    """
-
-    in_idx: list[torch.Tensor]
-    out_idx: list[torch.Tensor]
-    identity: list[bool]
-    n_in: int
-    n_out: int
-
-    def __len__(self) -> int:
-        return len(self.in_idx)
-
-    def num_pairs(self) -> int:
-        """Total number of (input, output) pairs over all offsets."""
-        return int(sum(int(i.numel()) for i in self.in_idx))
-
-
-@dataclass
-class _Table:
-    lo: torch.Tensor  # (1+D,) minimum of coords // stride
-    hi: torch.Tensor  # (1+D,) maximum
-    mult: torch.Tensor  # (1+D,) mixed-radix multipliers
-    keys: torch.Tensor  # (N,) sorted keys
-    order: torch.Tensor  # (N,) row index of each sorted key
-
-
-class CoordinateManager:
-    """Coordinate sets per tensor stride and cached kernel maps of one (batched) input.
-
-    Args:
-        coords: (N, 1 + D) integer coordinates ``(batch, c_1, ..., c_D)`` at tensor stride 1,
-            one row per occupied voxel, without duplicates (see :func:`unique_coordinates`).
-    """
-
-    def __init__(self, coords: torch.Tensor):
-        coords = torch.as_tensor(coords)
-        if coords.ndim != 2 or coords.shape[1] < 2:
-            raise ValueError(f"coords must be (N, 1 + D), got shape {tuple(coords.shape)}")
-        if coords.dtype.is_floating_point:
-            raise TypeError("coords must be integers (voxel indices)")
-        coords = coords.to(torch.int64).contiguous()
-        self.dimension = coords.shape[1] - 1
-        self.device = coords.device
-        self._coords: dict[int, torch.Tensor] = {1: coords}
-        self._tables: dict[int, _Table] = {}
-        self._maps: dict[tuple, KernelMap] = {}
-        self.maps_built = 0  # how many kernel maps were computed (the rest came from the cache)
-        table = self._table(1)
-        if table.keys.numel() > 1 and bool((table.keys[1:] == table.keys[:-1]).any()):
-            raise ValueError("coords contain duplicate rows; voxelise/unique them first")
-
-    @property
-    def num_batches(self) -> int:
-        """Number of batch items (1 + the largest batch index)."""
-        c = self._coords[1]
-        return int(c[:, 0].max().item()) + 1 if c.numel() else 0
-
-    def coords(self, stride: int) -> torch.Tensor:
-        """(N_s, 1 + D) int64 coordinates at tensor ``stride`` (multiples of ``stride``)."""
-        stride = int(stride)
-        if stride < 1:
-            raise ValueError(f"tensor stride must be >= 1, got {stride}")
-        if stride not in self._coords:
-            base = self._coords[1]
-            c = base.clone()
-            c[:, 1:] = torch.div(base[:, 1:], stride, rounding_mode="floor") * stride
-            self._coords[stride] = torch.unique(c, dim=0)
-        return self._coords[stride]
-
-    def _table(self, stride: int) -> _Table:
-        if stride in self._tables:
-            return self._tables[stride]
-        c = self.coords(stride).clone()
-        c[:, 1:] = torch.div(c[:, 1:], stride, rounding_mode="floor")
-        if c.shape[0] == 0:
-            zero = torch.zeros(c.shape[1], dtype=torch.int64, device=c.device)
-            empty = torch.zeros(0, dtype=torch.int64, device=c.device)
-            table = _Table(zero, zero - 1, zero, empty, empty)
-        else:
-            lo = c.min(dim=0).values
-            hi = c.max(dim=0).values
-            extent = [int(v) for v in (hi - lo + 1).tolist()]
-            if math.prod(extent) >= 2**62:
-                raise ValueError(f"coordinate box {extent} too large to hash into int64 keys")
-            mult = [math.prod(extent[d + 1 :]) for d in range(len(extent))]
-            mult_t = torch.tensor(mult, dtype=torch.int64, device=c.device)
-            keys = ((c - lo) * mult_t).sum(dim=1)
-            keys, order = torch.sort(keys)
-            table = _Table(lo, hi, mult_t, keys, order)
-        self._tables[stride] = table
-        return table
-
-    def lookup(self, stride: int, query: torch.Tensor) -> torch.Tensor:
-        """Row index of each query coordinate in the set at ``stride``, or -1 if absent.
-
-        ``query`` is (M, 1 + D) int64 and must hold multiples of ``stride`` (as every
-        kernel-map query does).
-        """
-        table = self._table(stride)
-        n = table.keys.numel()
-        if n == 0 or query.shape[0] == 0:
-            return torch.full((query.shape[0],), -1, dtype=torch.int64, device=query.device)
-        q = query.clone()
-        q[:, 1:] = torch.div(q[:, 1:], stride, rounding_mode="floor")
-        inside = ((q >= table.lo) & (q <= table.hi)).all(dim=1)
-        q = torch.minimum(torch.maximum(q, table.lo), table.hi)
-        keys = ((q - table.lo) * table.mult).sum(dim=1)
-        pos = torch.searchsorted(table.keys, keys).clamp_(max=n - 1)
-        found = inside & (table.keys[pos] == keys)
-        return torch.where(found, table.order[pos], torch.full_like(pos, -1))
-
-    def kernel_map(
-        self,
-        in_stride: int,
-        out_stride: int,
-        kernel_size: int,
-        region: str = HYPERCUBE,
-        dilation: int = 1,
-    ) -> KernelMap:
-        """The (cached) map of a convolution from tensor stride ``in_stride`` to ``out_stride``.
-
-        The kernel is centred on each output coordinate and its offsets are scaled by
-        ``in_stride * dilation`` (MinkowskiEngine's convention). A transposed convolution
-        from ``out_stride`` back to ``in_stride`` uses the same map with the roles swapped.
-        """
-        key = (int(in_stride), int(out_stride), int(kernel_size), region, int(dilation))
-        if key in self._maps:
-            return self._maps[key]
-        if out_stride % in_stride:
-            raise ValueError(f"out stride {out_stride} is not a multiple of in stride {in_stride}")
-        out_c = self.coords(out_stride)
-        n_in = self.coords(in_stride).shape[0]
-        n_out = out_c.shape[0]
-        offsets = kernel_offsets(self.dimension, kernel_size, region).to(self.device)
-        offsets = offsets * (in_stride * dilation)
-        k_vol = offsets.shape[0]
-        in_idx: list[torch.Tensor] = []
-        out_idx: list[torch.Tensor] = []
-        identity: list[bool] = []
-        per_chunk = max(1, _QUERY_CHUNK // max(n_out, 1))
-        for start in range(0, k_vol, per_chunk):
-            offs = offsets[start : start + per_chunk]
-            n_k = offs.shape[0]
-            q = out_c.unsqueeze(0).repeat(n_k, 1, 1)
-            q[:, :, 1:] += offs.unsqueeze(1)
-            found = self.lookup(in_stride, q.reshape(-1, out_c.shape[1])).reshape(n_k, n_out)
-            k_i, o_i = torch.nonzero(found >= 0, as_tuple=True)
-            i_i = found[k_i, o_i]
-            counts = (found >= 0).sum(dim=1).tolist()
-            centre = (offs == 0).all(dim=1).tolist()
-            for j, (o, i) in enumerate(
-                zip(torch.split(o_i, counts), torch.split(i_i, counts), strict=True)
-            ):
-                is_identity = in_stride == out_stride and centre[j]
-                in_idx.append(i)
-                out_idx.append(o)
-                identity.append(is_identity)
-        kmap = KernelMap(in_idx, out_idx, identity, n_in=n_in, n_out=n_out)
-        self._maps[key] = kmap
-        self.maps_built += 1
-        return kmap
+_METHODS = ("auto", "im2col", "offsets")
+# Gathered feature entries per im2col chunk (1 MiB of float32, cache-sized; one buffer
+# reused over the chunks of a product).
+_IM2COL_CHUNK = 1 << 18
+# Gathered pair entries (rows x channels) per group of offsets of the per-offset form.
+_PAIR_CHUNK = 1 << 21
+# im2col only where the cost model puts it below this fraction of the per-offset cost.
+_IM2COL_MARGIN = 0.75
 
 
 @dataclass
@@ -317,68 +133,219 @@ class SparseTensor:
         return int(self.feats.shape[0])
 
 
-def _pairs(kmap: KernelMap, k: int, transpose: bool) -> tuple[torch.Tensor, torch.Tensor]:
-    """(source rows, destination rows) of offset ``k``, read backwards for ``transpose``."""
-    src, dst = kmap.in_idx[k], kmap.out_idx[k]
-    return (dst, src) if transpose else (src, dst)
+def _pair_rows(kmap: KernelMap, transpose: bool) -> tuple[torch.Tensor, torch.Tensor]:
+    """(source rows, destination rows) of all pairs, read backwards for ``transpose``."""
+    p = kmap.pairs
+    return (p.out_rows, p.in_rows) if transpose else (p.in_rows, p.out_rows)
 
 
-def _conv_forward(feats, kernel, kmap: KernelMap, transpose: bool) -> torch.Tensor:
-    out = feats.new_zeros((kmap.n_in if transpose else kmap.n_out, kernel.shape[2]))
-    for k in range(len(kmap)):
-        src, dst = _pairs(kmap, k, transpose)
+def _offset_groups(kmap: KernelMap, channels: int):
+    """Runs of consecutive offsets whose pairs hold at most ``_PAIR_CHUNK`` entries x C.
+
+    Yields ``(p0, p1, [(k, a, b), ...])``: the group's pair range and, per non-empty
+    offset, its pairs ``a:b`` relative to ``p0``; an identity offset comes alone as
+    ``(None, None, k)`` (evaluated without gathers), in its place in the offset order.
+    """
+    p = kmap.pairs
+    limit = max(1, _PAIR_CHUNK // max(channels, 1))
+    p0, members = 0, []
+    for k, (start, count) in enumerate(zip(p.starts, p.counts, strict=True)):
+        if count == 0:
+            continue
+        if members and (kmap.identity[k] or start + count - p0 > limit):
+            yield p0, start, members
+            members = []
         if kmap.identity[k]:
-            out += feats @ kernel[k]
-        elif src.numel():
-            out.index_add_(0, dst, feats.index_select(0, src) @ kernel[k])
+            yield None, None, k
+            continue
+        if not members:
+            p0 = start
+        members.append((k, start - p0, start + count - p0))
+    if members:
+        k, _, b = members[-1]
+        yield p0, p0 + b, members
+
+
+def _offsets_forward(feats, kernel, kmap: KernelMap, transpose: bool) -> torch.Tensor:
+    src, dst = _pair_rows(kmap, transpose)
+    out = feats.new_zeros((kmap.n_in if transpose else kmap.n_out, kernel.shape[2]))
+    w = kernel.unbind(0)
+    for p0, p1, members in _offset_groups(kmap, kernel.shape[1] + kernel.shape[2]):
+        if p0 is None:
+            out.addmm_(feats, w[members])
+            continue
+        x = feats.index_select(0, src[p0:p1])
+        y = feats.new_empty((p1 - p0, kernel.shape[2]))
+        for k, a, b in members:
+            torch.mm(x[a:b], w[k], out=y[a:b])
+        out.index_add_(0, dst[p0:p1], y)
     return out
+
+
+def _offsets_backward(grad_out, feats, kernel, kmap, transpose, need_feats, need_kernel):
+    """``grad_feats[src] += grad_out[dst] @ W[k]^T``, ``grad_W[k] = feats[src]^T grad_out[dst]``."""
+    src, dst = _pair_rows(kmap, transpose)
+    grad_feats = torch.zeros_like(feats) if need_feats else None
+    grad_kernel = torch.zeros_like(kernel) if need_kernel else None
+    w = kernel.unbind(0)
+    gw = grad_kernel.unbind(0) if need_kernel else None
+    for p0, p1, members in _offset_groups(kmap, kernel.shape[1] + kernel.shape[2]):
+        if p0 is None:
+            if need_feats:
+                grad_feats.addmm_(grad_out, w[members].T)
+            if need_kernel:
+                torch.mm(feats.T, grad_out, out=gw[members])
+            continue
+        g = grad_out.index_select(0, dst[p0:p1])
+        x = feats.index_select(0, src[p0:p1]) if need_kernel else None
+        gx = feats.new_empty((p1 - p0, kernel.shape[1])) if need_feats else None
+        for k, a, b in members:
+            if need_feats:
+                torch.mm(g[a:b], w[k].T, out=gx[a:b])
+            if need_kernel:
+                torch.mm(x[a:b].T, g[a:b], out=gw[k])
+        if need_feats:
+            grad_feats.index_add_(0, src[p0:p1], gx)
+    return grad_feats, grad_kernel
+
+
+def _chunks(index: torch.Tensor, channels: int):
+    """Row slices of an (N, K) index matrix holding at most ``_IM2COL_CHUNK`` entries x C."""
+    n, k = index.shape
+    rows = max(1, _IM2COL_CHUNK // max(k * channels, 1))
+    for start in range(0, n, rows):
+        yield slice(start, min(start + rows, n))
+
+
+def _padded(feats: torch.Tensor) -> torch.Tensor:
+    """``feats`` with one zero row appended (the row of missing neighbours)."""
+    return torch.cat([feats, feats.new_zeros((1, feats.shape[1]))])
+
+
+def _gathered(padded: torch.Tensor, index: torch.Tensor, buf: torch.Tensor) -> torch.Tensor:
+    """(n, K C) rows of ``padded`` at an (n, K) index block (offset-major per row), written
+    into the front of the reused buffer ``buf``."""
+    n = index.numel()
+    out = buf[:n]
+    torch.index_select(padded, 0, index.reshape(-1), out=out)
+    return out.view(index.shape[0], -1)
+
+
+def _chunk_buffer(feats: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    rows = max(1, _IM2COL_CHUNK // max(index.shape[1] * feats.shape[1], 1))
+    return feats.new_empty((min(rows, index.shape[0]) * index.shape[1], feats.shape[1]))
+
+
+def _im2col_product(feats, index, weight) -> torch.Tensor:
+    """``out[o] = sum_k padded[index[o, k]] @ weight[k]``; ``weight`` is (K, C_src, C_dst)."""
+    c_src, c_dst = weight.shape[1], weight.shape[2]
+    w2d = weight.reshape(-1, c_dst)
+    out = feats.new_empty((index.shape[0], c_dst))
+    padded, buf = _padded(feats), _chunk_buffer(feats, index)
+    for rows in _chunks(index, c_src):
+        torch.mm(_gathered(padded, index[rows], buf), w2d, out=out[rows])
+    return out
+
+
+def _im2col_weight_grad(feats, index, grad_out) -> torch.Tensor:
+    """``sum_o padded[index[o, k]]^T grad_out[o]`` for every k, as (K C_src, C_dst)."""
+    padded, buf = _padded(feats), _chunk_buffer(feats, index)
+    grad = feats.new_zeros((index.shape[1] * feats.shape[1], grad_out.shape[1]))
+    for rows in _chunks(index, feats.shape[1]):
+        grad.addmm_(_gathered(padded, index[rows], buf).T, grad_out[rows])
+    return grad
+
+
+def _im2col_index(kmap: KernelMap, transpose: bool, adjoint: bool) -> torch.Tensor:
+    """The index matrix of the product (``adjoint``: of the input gradient's product)."""
+    return kmap.adjoint if transpose != adjoint else kmap.neighbours
+
+
+def _im2col_forward(feats, kernel, kmap: KernelMap, transpose: bool) -> torch.Tensor:
+    return _im2col_product(feats, _im2col_index(kmap, transpose, False), kernel)
+
+
+def _im2col_backward(grad_out, feats, kernel, kmap, transpose, need_feats, need_kernel):
+    grad_feats = grad_kernel = None
+    if need_feats:
+        adj = _im2col_index(kmap, transpose, True)
+        grad_feats = _im2col_product(grad_out, adj, kernel.transpose(1, 2))
+    if need_kernel:
+        fwd = _im2col_index(kmap, transpose, False)
+        grad_kernel = _im2col_weight_grad(feats, fwd, grad_out).view_as(kernel)
+    return grad_feats, grad_kernel
+
+
+_FORWARD = {"im2col": _im2col_forward, "offsets": _offsets_forward}
+_BACKWARD = {"im2col": _im2col_backward, "offsets": _offsets_backward}
+
+
+def conv_method(
+    kmap: KernelMap, c_in: int, c_out: int, transpose: bool = False, input_grad: bool = True
+) -> str:
+    """The cheaper evaluation of a convolution (forward and backward): ``"im2col"`` or
+    ``"offsets"``; ``input_grad``: whether the backward pass needs the input's gradient.
+
+    A cost model in units of one multiply-add of a large matrix product, fitted on a
+    2-core CPU: im2col multiplies every (row, offset), found or not
+    (``K C_in C_out (2 N_dst + N_src)``) and gathers 4 units per entry; the per-offset form
+    multiplies only the ``P`` pairs but in small products (1.5 units per multiply-add),
+    gathers and scatters each pair's rows (24 units per channel, 18 without the input's
+    gradient) and pays 500,000 units per non-empty offset. im2col is taken only when
+    clearly cheaper (below ``_IM2COL_MARGIN`` of the per-offset cost): on 2.5-D surfaces (a
+    few neighbours of 27) that is the per-offset form, which sums in the same order as the
+    pre-optimisation code (bit-identical results), except for a first layer on a
+    constant input (5^3 kernel, one input channel); in dense volumes it is im2col. Maps
+    without a neighbour matrix (mostly empty, see
+    :class:`~mbesreg.learned.kernel_map.KernelMap`) and 1x1 kernels always run per offset.
+    """
+    if not kmap.has_matrix or all(kmap.identity):
+        return "offsets"
+    n_dst = kmap.n_in if transpose else kmap.n_out
+    n_src = (kmap.n_out if transpose else kmap.n_in) if input_grad else 0
+    k_vol = len(kmap)
+    im2col = k_vol * (c_in * c_out * (2 * n_dst + n_src) + 4 * (2 * n_dst * c_in + n_src * c_out))
+    products, moves = (4.5, 24) if input_grad else (3.0, 18)
+    used = sum(1 for c in kmap.pairs.counts if c)
+    offsets = kmap.num_pairs() * (products * c_in * c_out + moves * (c_in + c_out))
+    offsets += 500_000 * used
+    return "im2col" if im2col < _IM2COL_MARGIN * offsets else "offsets"
 
 
 class _SparseConvFunction(torch.autograd.Function):
     """The sparse convolution with a hand-written backward that keeps only its input.
 
-    Autograd through the gather / matmul / scatter loop would keep every offset's gathered
-    input rows for the backward pass (about kernel-neighbours x the input's size per layer);
-    this keeps ``feats`` and ``kernel`` and gathers again in the backward:
-    ``grad_feats[src] += grad_out[dst] @ W[k]^T`` and ``grad_W[k] = feats[src]^T grad_out[dst]``
-    per offset (the same sums, in the same offset order).
+    Autograd through the gathers and products would keep the gathered input rows for the
+    backward pass (about kernel-neighbours x the input's size per layer); this keeps
+    ``feats`` and ``kernel`` and gathers again in the backward, by the same method as the
+    forward: per offset ``grad_feats[src] += grad_out[dst] @ W[k]^T`` and
+    ``grad_W[k] = feats[src]^T grad_out[dst]``, or the im2col products over the adjoint
+    and the neighbour matrix.
     """
 
     @staticmethod
-    def forward(ctx, feats, kernel, kmap, transpose):
+    def forward(ctx, feats, kernel, kmap, transpose, method):
         ctx.save_for_backward(feats, kernel)
-        ctx.kmap, ctx.transpose = kmap, transpose
-        return _conv_forward(feats, kernel, kmap, transpose)
+        ctx.kmap, ctx.transpose, ctx.method = kmap, transpose, method
+        with no_nan_fill():
+            return _FORWARD[method](feats, kernel, kmap, transpose)
 
     @staticmethod
     @torch.autograd.function.once_differentiable
     def backward(ctx, grad_out):
         feats, kernel = ctx.saved_tensors
-        kmap, transpose = ctx.kmap, ctx.transpose
         need_feats, need_kernel = ctx.needs_input_grad[:2]
-        grad_feats = torch.zeros_like(feats) if need_feats else None
-        grad_kernel = torch.zeros_like(kernel) if need_kernel else None
-        grad_out = grad_out.contiguous()
-        for k in range(len(kmap)):
-            src, dst = _pairs(kmap, k, transpose)
-            if kmap.identity[k]:
-                g, x = grad_out, feats
-            elif src.numel():
-                g, x = (
-                    grad_out.index_select(0, dst),
-                    feats.index_select(0, src) if need_kernel else None,
-                )
-            else:
-                continue
-            if need_feats:
-                gx = g @ kernel[k].T
-                if kmap.identity[k]:
-                    grad_feats += gx
-                else:
-                    grad_feats.index_add_(0, src, gx)
-            if need_kernel:
-                grad_kernel[k] = x.T @ g
-        return grad_feats, grad_kernel, None, None
+        with no_nan_fill():
+            grad_feats, grad_kernel = _BACKWARD[ctx.method](
+                grad_out.contiguous(),
+                feats,
+                kernel,
+                ctx.kmap,
+                ctx.transpose,
+                need_feats,
+                need_kernel,
+            )
+        return grad_feats, grad_kernel, None, None, None
 
 
 def sparse_conv(
@@ -387,19 +354,31 @@ def sparse_conv(
     kmap: KernelMap,
     *,
     transpose: bool = False,
+    method: str = "auto",
 ) -> torch.Tensor:
-    """Gather, multiply per offset and scatter-add: the sparse convolution on features.
+    """The sparse convolution on features: ``out[o] = sum_k feats[nbr(o, k)] @ kernel[k]``.
 
     ``kernel`` is (K, C_in, C_out). With ``transpose`` the map is read output-to-input
-    (the adjoint of the strided convolution that built it). Differentiable in ``feats`` and
-    ``kernel`` (once: no double backward); the backward pass keeps only the two inputs,
-    not the gathered rows of every offset.
+    (the adjoint of the strided convolution that built it). ``method``: ``"im2col"``,
+    ``"offsets"`` (see the module docstring) or ``"auto"`` (:func:`conv_method`); im2col
+    needs a map with a neighbour matrix. Differentiable in ``feats`` and ``kernel`` (once:
+    no double backward); the backward pass keeps only the two inputs, not the gathered rows.
     """
     if kernel.shape[0] != len(kmap):
         raise ValueError(f"kernel has {kernel.shape[0]} offsets, the map {len(kmap)}")
-    if torch.is_grad_enabled() and (feats.requires_grad or kernel.requires_grad):
-        return _SparseConvFunction.apply(feats, kernel, kmap, bool(transpose))
-    return _conv_forward(feats, kernel, kmap, bool(transpose))
+    if method not in _METHODS:
+        raise ValueError(f"unknown convolution method {method!r}; use one of {_METHODS}")
+    transpose = bool(transpose)
+    grad = torch.is_grad_enabled() and (feats.requires_grad or kernel.requires_grad)
+    if method == "auto":
+        method = conv_method(kmap, kernel.shape[1], kernel.shape[2], transpose, feats.requires_grad)
+    elif method == "im2col" and not kmap.has_matrix:
+        raise ValueError("this kernel map keeps no neighbour matrix: use method 'offsets'")
+    feats = feats.contiguous()
+    if grad:
+        return _SparseConvFunction.apply(feats, kernel, kmap, transpose, method)
+    with no_nan_fill():
+        return _FORWARD[method](feats, kernel, kmap, transpose)
 
 
 class SparseConv(nn.Module):
