@@ -45,3 +45,15 @@ rule all:
     default_target: True
     input:
         final_outputs(),
+
+
+# `snakemake models`: train the learned methods only (config/train-cpu.yaml: the model zoo).
+rule models:
+    input:
+        trained_models(),
+
+
+# `snakemake train_data`: the submaps and validation pairs that training reads.
+rule train_data:
+    input:
+        training_data(),

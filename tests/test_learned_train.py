@@ -214,3 +214,71 @@ def test_reads_pairs_parquet_and_clouds_zarr(tmp_path):
     cfg = json.loads((tmp_path / "run" / "config.json").read_text())
     assert cfg["train_pairs"] == [f"{parquet}|{store}"]
     assert len(summary["log"]) == 1
+
+
+def test_submap_pairs_draw_afresh_each_epoch_as_the_protocol(small_survey):
+    from mbesreg.geometry import invert_transform
+    from mbesreg.learned.data import SubmapPairs
+    from mbesreg.pairs import PairConfig, open_pairs
+
+    cfg = PairConfig()
+    src = SubmapPairs(small_survey.submaps, "test", [0.6, 1.0], cfg)
+    data = open_pairs(*small_survey.pairs("test", 1.0))
+    n06 = len(open_pairs(*small_survey.pairs("test", 0.6)))
+    assert len(src) == n06 + len(data)  # the pairs stage's pairs of both levels
+    src.set_epoch(1)
+    a = src[n06]  # level 1.0, pair 0
+    again = src[n06]
+    assert np.array_equal(a.points_src, again.points_src)  # deterministic per (pair, epoch)
+    src.set_epoch(2)
+    b = src[n06]
+    assert a.points_src.shape == b.points_src.shape == (cfg.n_points, 3)
+    assert not np.allclose(a.T_ref_src_gt, b.T_ref_src_gt)  # a new yaw and translation
+    assert not np.allclose(a.T_ref_src_gt, data.T_ref_src_gt(0))  # never the benchmark's pair
+    for pair in (a, b):
+        T_pert = invert_transform(pair.T_ref_src_gt)
+        yaw = np.degrees(np.arctan2(T_pert[1, 0], T_pert[0, 0]))
+        assert 0.0 <= yaw < cfg.rot_max_z_deg
+        assert np.all(np.abs(T_pert[:3, 3]) <= np.asarray(cfg.trans_max_m))
+        # the ground truth maps the source onto the reference: most source points have a
+        # reference point within 3 jitter sigmas after mapping (the clouds overlap fully)
+        from scipy.spatial import cKDTree
+
+        moved = pair.points_src @ pair.T_ref_src_gt[:3, :3].T + pair.T_ref_src_gt[:3, 3]
+        d, _ = cKDTree(pair.points_ref).query(moved)
+        assert np.median(d) < 1.5
+    assert "fresh draw per epoch" in src.describe()
+
+
+def test_training_on_fresh_pairs_writes_provenance_and_stops_at_a_time_limit(
+    small_survey, tmp_path
+):
+    from mbesreg.learned.checkpoint import sha256_file
+    from mbesreg.learned.data import SubmapPairs
+
+    src = SubmapPairs(small_survey.submaps, "test", [1.0])
+    val = [small_survey.pairs("test", 1.0)]
+    params = {**SMALL, "epochs": 5, "max_pairs_per_epoch": 2, "max_val_pairs": 1}
+    s = train("fcgf", [src], val, tmp_path / "run", params, progress=False, time_limit_s=0.0)
+    assert s["epochs"] == 1 and len(s["log"]) == 1  # stopped after the first epoch
+    prov = json.loads((tmp_path / "run" / "provenance.json").read_text())
+    assert prov["sha256"] == sha256_file(tmp_path / "run" / "checkpoint.pt")
+    assert prov["seed"] == 0 and prov["params"]["epochs"] == 5 and prov["epochs"] == 1
+    assert prov["train_pairs"][0].endswith("fresh draw per epoch")
+    assert len(prov["train_log"]) == 1 and prov["epoch_time_s"] > 0
+    assert prov["threads"] == 1
+    assert "commit" in prov and "dirty" in prov
+    assert load_checkpoint(tmp_path / "run" / "checkpoint.pt")["voxel_size_m"] == 1.0
+
+
+def test_voxel_size_follows_the_model():
+    from mbesreg.learned.checkpoint import model_voxel_size
+    from mbesreg.learned.fcgf import build_fcgf
+
+    model = build_fcgf("tiny")
+    assert model_voxel_size(model, None, method="fcgf") == 1.0  # nothing recorded: 1 m
+    model.voxel_size_m = 2.0
+    assert model_voxel_size(model, None, method="fcgf") == 2.0
+    assert model_voxel_size(model, 2.0, method="fcgf") == 2.0
+    with pytest.raises(ValueError, match=r"trained at 2\.0 m voxels"):
+        model_voxel_size(model, 1.0, method="fcgf")

@@ -143,6 +143,11 @@ def check_config(config: dict) -> dict:
             raise ConfigError(f"config key methods.{name}.weights: {spec['weights']} not found")
         if spec.get("weights_sha256") and not spec.get("weights"):
             raise ConfigError(f"config key methods.{name}.weights_sha256: no weights given")
+        if spec.get("profile") and not spec.get("weights"):
+            raise ConfigError(
+                f"config key methods.{name}.profile: only with weights (a trained method's "
+                "profile is train.profile)"
+            )
         if info.learned and not spec.get("weights"):
             from .learned.train import resolve_params as resolve_train_params
 
@@ -150,7 +155,7 @@ def check_config(config: dict) -> dict:
                 resolve_train_params(adapter, spec.get("train"))
             except ValueError as e:
                 raise ConfigError(f"config key methods.{name}.train: {e}") from e
-        if adapter == "dgr":
+        if adapter == "dgr" and not spec.get("weights"):
             src = spec.get("features_from")
             if not src or src not in methods or methods[src]["adapter"] != "fcgf":
                 raise ConfigError(

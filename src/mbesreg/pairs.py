@@ -44,8 +44,10 @@ __all__ = [
     "index_step",
     "make_pair",
     "open_pairs",
+    "pair_centroid",
     "pair_config",
     "random_transform",
+    "submap_points",
 ]
 
 #: Columns of pairs.parquet (a contract; more may follow).
@@ -112,11 +114,15 @@ class PairStreams:
         "shuffle",
     )
 
-    def __init__(self, seed: int, split: str, index: int):
+    def __init__(self, seed: int, split: str, index: int, draw: tuple[int, ...] = ()):
         self.key = [int(seed), SPLIT_NAMES.index(split), int(index)]
+        # a fresh draw of the same pair (training augmentation): extra entropy, appended
+        # after the stream name so that ``draw=()`` gives the benchmark's streams exactly
+        self.draw = [int(d) for d in draw]
 
     def __getitem__(self, name: str) -> np.random.Generator:
-        return np.random.default_rng(np.random.SeedSequence([*self.key, self.NAMES.index(name)]))
+        entropy = [*self.key, self.NAMES.index(name), *self.draw]
+        return np.random.default_rng(np.random.SeedSequence(entropy))
 
 
 def along_track_axis(points: np.ndarray) -> np.ndarray:
@@ -217,6 +223,25 @@ def make_pair(
     }
 
 
+def pair_centroid(manifest: pd.DataFrame, src_id: int, ref_id: int) -> np.ndarray:
+    """The pair frame's origin: the joint float64 mean of both submaps' raw soundings.
+
+    ``manifest`` is the submaps' manifest indexed by ``submap_id``.
+    """
+    ms, mr = manifest.loc[src_id], manifest.loc[ref_id]
+    o_s = np.array([ms.origin_x, ms.origin_y, ms.origin_z])
+    o_r = np.array([mr.origin_x, mr.origin_y, mr.origin_z])
+    return (ms.n_soundings * o_s + mr.n_soundings * o_r) / (ms.n_soundings + mr.n_soundings)
+
+
+def submap_points(store, manifest: pd.DataFrame, submap_id: int) -> np.ndarray:
+    """A submap's voxels in absolute float64 coordinates: the local float32 voxels plus the
+    manifest's float64 origin (no absolute coordinate ever passes through float32)."""
+    m = manifest.loc[submap_id]
+    origin = np.array([m.origin_x, m.origin_y, m.origin_z])
+    return store.local_points(submap_id).astype(np.float64) + origin
+
+
 def build_pairs(
     submaps_dir: str | Path,
     split: str,
@@ -263,15 +288,9 @@ def build_pairs(
             range(n_pairs), desc=f"pairs {split} {overlap:.1f}", unit="pair", disable=not progress
         ):
             s_id, r_id = int(ids[i]), int(ids[i + k])
-            ms, mr = man.loc[s_id], man.loc[r_id]
-            o_s = np.array([ms.origin_x, ms.origin_y, ms.origin_z])
-            o_r = np.array([mr.origin_x, mr.origin_y, mr.origin_z])
-            centroid = (ms.n_soundings * o_s + mr.n_soundings * o_r) / (
-                ms.n_soundings + mr.n_soundings
-            )
-            # local float32 voxels + (origin - centroid) in float64: no absolute float32
-            src_abs = store.local_points(s_id).astype(np.float64) + o_s
-            ref_abs = store.local_points(r_id).astype(np.float64) + o_r
+            centroid = pair_centroid(man, s_id, r_id)
+            src_abs = submap_points(store, man, s_id)
+            ref_abs = submap_points(store, man, r_id)
             pair = make_pair(src_abs, ref_abs, centroid, PairStreams(cfg.seed, split, i), cfg)
             buf["src"].append(pair["src"].astype(np.float32))
             buf["ref"].append(pair["ref"].astype(np.float32))

@@ -205,12 +205,27 @@ def train_model(
 ) -> dict:
     """Train a learned method; its outputs go next to ``checkpoint_path``.
 
-    ``train_pairs`` and ``val_pairs`` are lists of (pairs.parquet, clouds.zarr) paths. The
-    folder also receives ``config.json``, ``train_log.csv`` and ``train_log.png``; an
-    interrupted run resumes from ``checkpoint.partial.pt`` there.
+    ``train_pairs`` and ``val_pairs`` are lists of (pairs.parquet, clouds.zarr) paths;
+    ``train_pairs`` may instead be a dict ``{"submaps": manifest path, "levels": [...],
+    "pairs": the config's pairs section}``: the train split's pairs drawn afresh every epoch
+    from the submaps (:class:`~mbesreg.learned.data.SubmapPairs`). The folder also receives
+    ``config.json``, ``train_log.csv`` and ``train_log.png``; an interrupted run resumes from
+    ``checkpoint.partial.pt`` there.
     """
     from .learned.train import train
 
+    if isinstance(train_pairs, dict):
+        from .learned.data import SubmapPairs
+        from .pairs import pair_config
+
+        train_pairs = [
+            SubmapPairs(
+                Path(train_pairs["submaps"]).parent,
+                "train",
+                train_pairs["levels"],
+                pair_config(train_pairs.get("pairs") or {}),
+            )
+        ]
     out_dir = Path(checkpoint_path).parent
     summary = train(
         adapter,
@@ -228,16 +243,23 @@ def train_model(
     return summary
 
 
-def import_weights(weights_path, checkpoint_path, sha256: str | None = None) -> None:
+def import_weights(
+    weights_path, checkpoint_path, sha256: str | None = None, *, profile: str | None = None
+) -> None:
     """Check user-supplied weights (ours or MinkowskiEngine's) and install them.
 
     The file must load as an FCGF or DGR model (through the converter for MinkowskiEngine
-    checkpoints); with ``sha256`` its digest must match. It is then copied unchanged.
+    checkpoints); with ``sha256`` its digest must match, with ``profile`` its architecture
+    must be that profile's (:func:`mbesreg.zoo.check_profile`). It is then copied unchanged.
     """
     import shutil
 
     from .learned.checkpoint import load_model
 
-    load_model(weights_path, "cpu", sha256=sha256)
+    model = load_model(weights_path, "cpu", sha256=sha256)
+    if profile:
+        from .zoo import check_profile
+
+        check_profile(model, profile, weights_path)
     with atomic_file(checkpoint_path) as tmp:
         shutil.copyfile(weights_path, tmp)

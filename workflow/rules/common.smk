@@ -112,9 +112,13 @@ def _pairs_at(survey, split, levels):
 
 def train_inputs(wildcards):
     """Training and validation pairs (and, for DGR, the FCGF whose features it uses)."""
-    tp, tc = _pairs_at(wildcards.survey, "train", PAIR_LEVELS.get("train", []))
     vp, vc = _pairs_at(wildcards.survey, "val", PAIR_LEVELS.get("val", []))
-    inputs = {"train_pairs": tp, "train_clouds": tc, "val_pairs": vp, "val_clouds": vc}
+    inputs = {"val_pairs": vp, "val_clouds": vc}
+    if config["training"]["augment"] == "fresh":
+        inputs["train_submaps"] = f"results/{wildcards.survey}/submaps/manifest.parquet"
+    else:
+        tp, tc = _pairs_at(wildcards.survey, "train", PAIR_LEVELS.get("train", []))
+        inputs.update({"train_pairs": tp, "train_clouds": tc})
     spec = config["methods"][wildcards.method]
     if spec["adapter"] == "dgr":
         inputs["fcgf"] = model_of(spec["features_from"])
@@ -123,7 +127,11 @@ def train_inputs(wildcards):
 
 def train_spec(wildcards):
     spec = config["methods"][wildcards.method]
-    return canonical({"adapter": spec["adapter"], "train": spec["train"]})
+    data = {"augment": config["training"]["augment"]}
+    if data["augment"] == "fresh":
+        data["levels"] = [float(r) for r in PAIR_LEVELS.get("train", [])]
+        data["pairs"] = json.loads(PAIR_PARAMS)
+    return canonical({"adapter": spec["adapter"], "train": spec["train"], "data": data})
 
 
 def weights_of(wildcards):
@@ -265,3 +273,23 @@ def final_outputs():
         *[f"results/{SURVEY}/tables/summary.{ext}" for ext in ("csv", "md", "tex")],
         *[f"results/{SURVEY}/figures/{f}.{ext}" for f in FIGURES for ext in ("png", "pdf")],
     ]
+
+
+def trained_models():
+    """The checkpoints (and their provenance) of the learned methods trained here."""
+    return [
+        f"results/{SURVEY}/models/{m}/{name}"
+        for m in TRAINED
+        for name in ("checkpoint.pt", "provenance.json")
+    ]
+
+
+def training_data():
+    """What training reads: the submaps and the validation pairs (and the train split's
+    pair files when training.augment is fixed)."""
+    out = [f"results/{SURVEY}/submaps/manifest.parquet"]
+    splits = ["val"] if config["training"]["augment"] == "fresh" else ["train", "val"]
+    for s in splits:
+        for files in _pairs_at(SURVEY, s, PAIR_LEVELS.get(s, [])):
+            out += files
+    return out

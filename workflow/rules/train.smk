@@ -5,6 +5,7 @@ rule train_model:
         model="results/{survey}/models/{method}/checkpoint.pt",
         config="results/{survey}/models/{method}/config.json",
         table="results/{survey}/models/{method}/train_log.csv",
+        provenance="results/{survey}/models/{method}/provenance.json",
         plot=report(
             "results/{survey}/models/{method}/train_log.png",
             caption="../report/train_log.rst",
@@ -43,5 +44,6 @@ rule import_weights:
         "../../envs/mbesreg.yaml"
     params:
         sha256=weights_sha256_of,
+        profile=lambda wc: config["methods"][wc.method]["profile"],
     script:
         "../scripts/import_weights.py"

@@ -63,6 +63,13 @@ $defs:
         default: null
         pattern: "^[0-9a-f]{64}$"
         description: required sha256 of `weights`
+      profile:
+        type: [string, "null"]
+        default: null
+        enum: [tiny, cpu, full, null]
+        description: >
+          with `weights`: the architecture profile the file must hold (a mismatch is an
+          error naming the file when it is imported)
       features_from:
         type: [string, "null"]
         default: null
@@ -292,6 +299,14 @@ properties:
         minimum: 0
         default: 0
         description: seed of the learned methods' initialisation and sampling
+      augment:
+        type: string
+        enum: [fresh, fixed]
+        default: fresh
+        description: >
+          fresh: every epoch draws new training pairs from the train split's submaps (a new
+          crop, yaw, translation, resampling and jitter per pair and epoch, the pairs
+          section's distributions); fixed: the train split's pair files, the same every epoch
 
   metrics:
     type: object

@@ -11,7 +11,12 @@ if TYPE_CHECKING:
 def main():
     from mbesreg.pipeline import import_weights
 
-    import_weights(snakemake.input.weights, snakemake.output.model, snakemake.params.sha256)
+    import_weights(
+        snakemake.input.weights,
+        snakemake.output.model,
+        snakemake.params.sha256,
+        profile=snakemake.params.profile,
+    )
 
 
 run(snakemake, main)

@@ -15,9 +15,13 @@ def main():
 
     spec = json.loads(snakemake.params.spec)
     i = snakemake.input
+    if i.get("train_submaps"):
+        train = {"submaps": i.train_submaps, **spec["data"]}
+    else:
+        train = list(zip(i.train_pairs, i.train_clouds, strict=True))
     train_model(
         spec["adapter"],
-        list(zip(i.train_pairs, i.train_clouds, strict=True)),
+        train,
         list(zip(i.val_pairs, i.val_clouds, strict=True)),
         snakemake.output.model,
         spec["train"],

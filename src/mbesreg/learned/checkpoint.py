@@ -6,7 +6,8 @@ Our format (``torch.save`` of a dict, written to a temporary name then renamed):
      "arch": {...},                 # rebuilds the modules (see ResUNet.arch, DGRModel.arch)
      "model_state": state_dict,     # for DGR: keys "fcgf.*" and "inlier.*"
      "optimizer": ..., "scheduler": ..., "epoch": int, "config": {...},
-     "rng_state": {...}, ...extra}
+     "rng_state": {...}, "voxel_size_m": float | None,   # the training voxel size
+     ...extra}
 
 It holds only tensors and plain Python values, so it loads with ``weights_only=True``.
 MinkowskiEngine FCGF/DGR checkpoints (``state_dict`` [+ ``state_dict_inlier``] and a pickled
@@ -34,6 +35,7 @@ __all__ = [
     "load_checkpoint",
     "load_model",
     "model_from_payload",
+    "model_voxel_size",
     "save_checkpoint",
     "sha256_file",
 ]
@@ -79,6 +81,10 @@ def save_checkpoint(
         "scheduler": scheduler.state_dict() if scheduler is not None else None,
         "rng_state": rng_state,
     }
+    voxel = ((config or {}).get("params") or {}).get("voxel_size_m")
+    if voxel is None:
+        voxel = getattr(model, "voxel_size_m", None)
+    payload["voxel_size_m"] = None if voxel is None else float(voxel)
     payload.update(extra or {})
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex[:8]}")
@@ -174,8 +180,9 @@ def load_model(
         device: where to put the model (``"cpu"``, ``"cuda"``, ``"auto"``).
         sha256: expected hex digest; a mismatch raises :class:`ChecksumError` naming the file.
 
-    The model is returned in eval mode with ``method``, ``profile``, ``weights_path`` and
-    ``weights_sha256`` attributes.
+    The model is returned in eval mode with ``method``, ``profile``, ``voxel_size_m`` (the
+    voxel size it was trained at, metres; ``None`` when the file does not record it),
+    ``weights_path`` and ``weights_sha256`` attributes.
     """
     from .convert import model_from_me_checkpoint
 
@@ -190,6 +197,26 @@ def load_model(
         device = "cuda" if torch.cuda.is_available() else "cpu"
     model = model.to(torch.device(device))
     model.eval()
+    model.voxel_size_m = payload.get("voxel_size_m")
     model.weights_path = str(path)
     model.weights_sha256 = sha256 or sha256_file(path)
     return model
+
+
+def model_voxel_size(model: nn.Module, requested: float | None, *, method: str) -> float:
+    """The voxel size (metres) to run ``model`` at.
+
+    ``requested`` ``None`` takes the size the model was trained at (``model.voxel_size_m``;
+    1 m, the paper's, when the weights do not record one). A requested size that differs
+    from the recorded one raises: features of another voxel size are not the ones learned.
+    """
+    trained = getattr(model, "voxel_size_m", None)
+    if requested is None:
+        return float(trained) if trained is not None else 1.0
+    if trained is not None and abs(float(requested) - float(trained)) > 1e-9:
+        where = getattr(model, "weights_path", None) or "the model"
+        raise ValueError(
+            f"{method}: voxel_size_m {requested} m, but {where} was trained at "
+            f"{float(trained)} m voxels (leave voxel_size_m unset to use the model's)"
+        )
+    return float(requested)

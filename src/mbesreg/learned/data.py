@@ -11,6 +11,10 @@ The on-disk contract (written by the pairs stage):
 Every row of the given files is used (the caller picks the split by picking the files).
 Clouds are read lazily, one row at a time, and cached.
 
+Fresh augmentation: :class:`SubmapPairs` draws the training pairs anew every epoch from the
+submaps themselves (a new crop, yaw, translation, resampling and jitter per pair and epoch),
+exactly as the pairs stage draws the benchmark's pairs, instead of reusing fixed pair files.
+
 Also here: voxelisation (``floor(xyz / voxel)``, one representative point per voxel, as
 MinkowskiEngine's ``sparse_quantize`` with ``return_index``) and the ground-truth matches
 between two voxelised clouds.
@@ -29,6 +33,7 @@ __all__ = [
     "ArrayPairs",
     "Pair",
     "PairSet",
+    "SubmapPairs",
     "Voxels",
     "ZarrPairs",
     "as_pair_set",
@@ -134,6 +139,68 @@ class ZarrPairs:
         return f"{self.pairs_parquet}|{self.clouds_zarr}"
 
 
+class SubmapPairs:
+    """Training pairs drawn afresh each epoch from the submaps of one split.
+
+    The pairs are those of the pairs stage (source = submap i, reference = submap i + k for
+    each level's index step k), but every (pair, level, epoch) gets its own random streams
+    (:class:`mbesreg.pairs.PairStreams` with ``draw = (epoch, k)``), so crop, yaw,
+    translation, resampling and jitter differ between epochs while following the
+    protocol's distributions (``pair_cfg``). The benchmark's own pairs carry no draw key,
+    so no epoch repeats them.
+    :meth:`set_epoch` selects the draw (the trainer calls it before each epoch); the
+    voxelised submaps are read once and kept in memory.
+    """
+
+    def __init__(
+        self,
+        submaps_dir: str | Path,
+        split: str,
+        overlaps: Sequence[float],
+        pair_cfg=None,
+    ):
+        from mbesreg.pairs import PairConfig, index_step, pair_centroid, submap_points
+        from mbesreg.submaps import open_submaps
+
+        self.submaps_dir = Path(submaps_dir)
+        self.split = split
+        self.overlaps = [round(float(r), 1) for r in overlaps]
+        self.cfg = pair_cfg or PairConfig()
+        store = open_submaps(self.submaps_dir)
+        man = store.manifest.set_index("submap_id")
+        ids = [int(v) for v in store.split_ids(split)]
+        self._items: list[tuple[int, int, int, int]] = []  # (index, k, src id, ref id)
+        for r in self.overlaps:
+            k = index_step(r)
+            self._items += [(i, k, ids[i], ids[i + k]) for i in range(len(ids) - k)]
+        used = sorted({s for _, _, s, _ in self._items} | {t for _, _, _, t in self._items})
+        self._points = {j: submap_points(store, man, j) for j in used}
+        self._centroid = {(s, t): pair_centroid(man, s, t) for _, _, s, t in self._items}
+        self.epoch = 1
+
+    def set_epoch(self, epoch: int) -> None:
+        """Draw the pairs of ``epoch`` (1-based, as the trainer counts)."""
+        self.epoch = int(epoch)
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def __getitem__(self, j: int) -> Pair:
+        from mbesreg.pairs import PairStreams, make_pair
+
+        i, k, s, t = self._items[j]
+        streams = PairStreams(self.cfg.seed, self.split, i, draw=(self.epoch, k))
+        pair = make_pair(
+            self._points[s], self._points[t], self._centroid[(s, t)], streams, self.cfg
+        )
+        pair_id = f"{self.split}-k{k}-{i:05d}-e{self.epoch}"
+        return Pair(pair_id, pair["src"], pair["ref"], pair["T_ref_src_gt"])
+
+    def describe(self) -> str:
+        levels = ",".join(f"{r:.1f}" for r in self.overlaps)
+        return f"{self.submaps_dir}|{self.split}|levels {levels}|fresh draw per epoch"
+
+
 class PairSet:
     """Several pair sources concatenated (indices run over all of them in order)."""
 
@@ -152,6 +219,12 @@ class PairSet:
 
     def describe(self) -> list[str]:
         return [s.describe() for s in self.sources]
+
+    def set_epoch(self, epoch: int) -> None:
+        """Pass the epoch to the sources that draw their pairs per epoch."""
+        for s in self.sources:
+            if hasattr(s, "set_epoch"):
+                s.set_epoch(epoch)
 
 
 def as_pair_set(items) -> PairSet:

@@ -43,6 +43,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from .checkpoint import model_voxel_size
 from .data import Voxels
 from .fcgf import FCGF_PROFILES, ResUNet, build_fcgf, extract_features, model_device
 from .losses import weighted_procrustes
@@ -75,6 +76,17 @@ DGR_INLIER_PROFILES: dict[str, dict] = {
         "dimension": 6,
         "region": HYPERCUBE,
     },
+    "cpu": {
+        "in_channels": 1,
+        "out_channels": 1,
+        "channels": (8, 16, 32, 64),
+        "tr_channels": (16, 16, 16, 32),
+        "conv1_kernel_size": 3,
+        "bn_momentum": 0.05,
+        "normalize_feature": False,
+        "dimension": 6,
+        "region": HYPERCROSS,
+    },
     "tiny": {
         "in_channels": 1,
         "out_channels": 1,
@@ -90,7 +102,8 @@ DGR_INLIER_PROFILES: dict[str, dict] = {
 
 #: Registration parameters (the fork's values; ``None`` = the profile's default, see below).
 DGR_REGISTRATION_DEFAULTS: dict = {
-    "voxel_size_m": 1.0,
+    # None: the voxel size the model was trained at (1 m when its weights do not say)
+    "voxel_size_m": None,
     "clip_weight_thresh": 0.005,
     "wsum_threshold": 500.0,
     "use_refinement": True,
@@ -318,7 +331,7 @@ def register_dgr(
         raise ValueError(f"unknown DGR registration parameters: {sorted(unknown)}")
     if p["safeguard_method"] not in ("open3d", "4dof"):
         raise ValueError(f"unknown DGR safeguard_method {p['safeguard_method']!r} (open3d, 4dof)")
-    voxel = float(p["voxel_size_m"])
+    voxel = model_voxel_size(model, p["voxel_size_m"], method="dgr")
     if putative is None:
         putative = putative_correspondences(model.fcgf, points_src, points_ref, voxel)
     dev = model_device(model)

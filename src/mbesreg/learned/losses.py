@@ -97,11 +97,24 @@ def hardest_contrastive_loss(
     return pos_loss + neg_weight * neg_loss, pos_loss, neg_loss
 
 
-def inlier_bce_loss(logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
-    """Mean binary cross-entropy on inlier logits (DGR's unbalanced ``inlier_direct_loss``)."""
-    return F.binary_cross_entropy_with_logits(
-        logits.reshape(-1), labels.reshape(-1).to(logits.dtype)
-    )
+def inlier_bce_loss(
+    logits: torch.Tensor, labels: torch.Tensor, *, balanced: bool = False
+) -> torch.Tensor:
+    """Binary cross-entropy on inlier logits.
+
+    ``balanced=False``: the mean over all correspondences (DGR's unbalanced
+    ``inlier_direct_loss``, the fork's setting). ``balanced=True``: the mean of the inliers'
+    mean and the outliers' mean (each class weighs half however rare it is; a class that is
+    absent contributes nothing).
+    """
+    x = logits.reshape(-1)
+    y = labels.reshape(-1).to(logits.dtype)
+    if not balanced:
+        return F.binary_cross_entropy_with_logits(x, y)
+    per = F.binary_cross_entropy_with_logits(x, y, reduction="none")
+    pos = y > 0.5
+    parts = [per[m].mean() for m in (pos, ~pos) if bool(m.any())]
+    return sum(parts) / len(parts)
 
 
 def weighted_procrustes(

@@ -11,7 +11,9 @@
   ``val_inlier_precision`` (fraction of correct matches among those with sigmoid > 0.5) and
   ``val_putative_inlier_ratio`` (fraction of correct k=1 matches), then ``lr`` (after the
   epoch) and ``seconds`` (wall time of the epoch);
-* ``train_log.png``: loss and validation curves (Agg, no timestamp metadata).
+* ``train_log.png``: loss and validation curves (Agg, no timestamp metadata);
+* ``provenance.json``: :func:`write_provenance` (configuration, commit, seed, data, wall
+  time, the checkpoint's sha256, the training log), written last.
 
 Interruption: after every epoch the whole state goes to ``checkpoint.partial.pt`` (written
 to a temporary name, then renamed). A later call with the same configuration resumes from
@@ -63,7 +65,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .checkpoint import load_checkpoint, load_model, save_checkpoint, sha256_file
+from .checkpoint import (
+    load_checkpoint,
+    load_model,
+    model_voxel_size,
+    save_checkpoint,
+    sha256_file,
+)
 from .data import PairSet, as_pair_set, ground_truth_matches, subsample, voxelize
 from .dgr import DGRModel, build_dgr, correspondence_input
 from .fcgf import ResUNet, batched_input, build_fcgf, extract_features
@@ -111,6 +119,17 @@ TRAIN_DEFAULTS: dict[str, dict[str, dict]] = {
             "max_points": 2000,
             "max_val_pairs": 8,
         },
+        "cpu": {
+            "voxel_size_m": 2.0,
+            "pos_radius_m": 2.0,
+            "pos_margin": 0.1,
+            "neg_margin": 1.4,
+            "epochs": 40,
+            "batch_size": 2,
+            "max_pairs_per_epoch": 64,
+            "max_points": None,
+            "max_val_pairs": None,
+        },
         "full": {
             "epochs": 100,
             "batch_size": 4,
@@ -121,7 +140,7 @@ TRAIN_DEFAULTS: dict[str, dict[str, dict]] = {
     },
     "dgr": {
         "common": {
-            "voxel_size_m": 1.0,
+            "voxel_size_m": None,  # None: the FCGF's training voxel size
             "pos_radius_m": 1.5,
             "lr": 1e-3,
             "weight_decay": 1e-4,
@@ -129,6 +148,7 @@ TRAIN_DEFAULTS: dict[str, dict[str, dict]] = {
             "exp_gamma": 0.9,
             "clip_weight_thresh": 0.005,
             "bce_weight": 1.0,
+            "balanced_bce": False,
             "procrustes_weight": 1.0,
             "trans_weight": 1.0,
             "min_weight_sum": 10.0,
@@ -138,6 +158,18 @@ TRAIN_DEFAULTS: dict[str, dict[str, dict]] = {
             "fmr_threshold": 0.05,
             "bn_momentum": 0.05,
             "deterministic": True,
+        },
+        "cpu": {
+            "pos_radius_m": 2.0,
+            "lr": 0.01,
+            "exp_gamma": 0.95,
+            "balanced_bce": True,
+            "procrustes_weight": 0.1,
+            "epochs": 30,
+            "batch_size": 4,
+            "max_pairs_per_epoch": 64,
+            "max_points": None,
+            "max_val_pairs": None,
         },
         "tiny": {
             "epochs": 2,
@@ -170,7 +202,8 @@ def default_params(method: str, profile: str = "tiny") -> dict:
         raise ValueError(f"unknown method {method!r}; use 'fcgf' or 'dgr'")
     table = TRAIN_DEFAULTS[method]
     if profile not in table or profile == "common":
-        raise ValueError(f"unknown profile {profile!r}; use 'tiny' or 'full'")
+        names = sorted(k for k in table if k != "common")
+        raise ValueError(f"unknown profile {profile!r}; use one of {names}")
     return {"profile": profile, **copy.deepcopy(table["common"]), **copy.deepcopy(table[profile])}
 
 
@@ -229,6 +262,7 @@ class _Trainer:
     method = ""
 
     def __init__(self, train_pairs, val_pairs, out_dir, params, device, seed, progress):
+        self.time_limit_s: float | None = None
         self.train_pairs = train_pairs
         self.val_pairs = val_pairs
         self.out_dir = Path(out_dir)
@@ -388,6 +422,8 @@ class _Trainer:
         for epoch in bar:
             t0 = time.perf_counter()
             self.model.train()
+            if hasattr(self.train_pairs, "set_epoch"):
+                self.train_pairs.set_epoch(epoch)
             losses = []
             for batch in self.epoch_batches():
                 loss = self.train_step([self.train_pairs[i] for i in batch])
@@ -411,6 +447,9 @@ class _Trainer:
             self.write_log()
             bar.set_postfix(loss=row["train_loss"], fmr=row["val_fmr"])
             _on_epoch_saved(epoch)
+            if self.time_limit_s is not None and time.perf_counter() - t_all > self.time_limit_s:
+                epochs = epoch
+                break
         # All epochs done: the final checkpoint holds the selected weights.
         last_state = self.model_state()
         self.model.load_state_dict(self.best["state"])
@@ -647,7 +686,7 @@ class _DGRTrainer(_Trainer):
             trans_weight=p["trans_weight"],
             min_weight_sum=p["min_weight_sum"],
         )
-        loss = p["bce_weight"] * inlier_bce_loss(logits, labels)
+        loss = p["bce_weight"] * inlier_bce_loss(logits, labels, balanced=p["balanced_bce"])
         if proc is not None:
             loss = loss + p["procrustes_weight"] * proc
         if not bool(torch.isfinite(loss)):
@@ -746,6 +785,7 @@ def train(
     fcgf_checkpoint=None,
     progress: bool = True,
     threads: int | None = None,
+    time_limit_s: float | None = None,
 ) -> dict:
     """Train FCGF or DGR and write the outputs listed in the module docstring.
 
@@ -765,6 +805,10 @@ def train(
         progress: show a tqdm progress bar.
         threads: ``torch.set_num_threads`` for the run (restored afterwards); ``None`` keeps
             the current setting. Results are bit-identical only for the same thread count.
+        time_limit_s: stop after the first epoch that ends past this wall time (seconds;
+            the final checkpoint then holds the best of the epochs run). For learning-curve
+            measurements: where an epoch ends depends on the machine, so the result is no
+            longer a pure function of the configuration. ``None``: all epochs.
 
     Returns a summary dict (``checkpoint`` path, ``best_epoch``, ``seconds``, ``log``, ...).
     """
@@ -777,6 +821,15 @@ def train(
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     init_model, init_desc = _fcgf_input(fcgf_checkpoint, dev)
+    if method == "dgr" and init_model is not None:
+        # the inlier network learns on the FCGF's features: at the FCGF's voxel size
+        p["voxel_size_m"] = model_voxel_size(
+            getattr(init_model, "fcgf", init_model)
+            if getattr(init_model, "voxel_size_m", None) is None
+            else init_model,
+            p["voxel_size_m"],
+            method="dgr training",
+        )
     config = {
         "method": method,
         "params": p,
@@ -804,8 +857,66 @@ def train(
             torch.use_deterministic_algorithms(True, warn_only=dev.type == "cuda")
         try:
             trainer = cls(train_set, val_set, out_dir, p, dev, seed, progress)
+            trainer.time_limit_s = time_limit_s
             trainer.build(init_model)
-            return trainer.run(config)
+            summary = trainer.run(config)
+            threads_used = torch.get_num_threads()
         finally:
             torch.use_deterministic_algorithms(det_prev, warn_only=warn_prev)
             torch.set_num_threads(threads_prev)
+    write_provenance(out_dir, info, summary, threads_used)
+    return summary
+
+
+def source_commit() -> dict:
+    """The git commit of the mbesreg checkout (``commit``, ``dirty``), or nulls outside one."""
+    import subprocess
+
+    root = Path(__file__).resolve().parents[3]
+    try:
+        head = subprocess.run(
+            ["git", "-C", str(root), "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            check=True,
+            timeout=10,
+        ).stdout.strip()
+        status = subprocess.run(
+            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            check=True,
+            timeout=10,
+        ).stdout
+    except (OSError, subprocess.SubprocessError):
+        return {"commit": None, "dirty": None}
+    return {"commit": head, "dirty": bool(status.strip())}
+
+
+def write_provenance(out_dir: Path, info: dict, summary: dict, threads: int) -> dict:
+    """``provenance.json`` next to the checkpoint: what was trained, on what, how long.
+
+    Holds the training configuration (method, resolved parameters, seed, the training and
+    validation data, the initial FCGF), the source commit, torch / mbesreg versions, the
+    device and thread count, the wall time of this call and the summed epoch times (s; they
+    differ for a resumed run), the selected epoch, the checkpoint's sha256
+    and the per-epoch training log.
+    """
+    ckpt = Path(summary["checkpoint"])
+    prov = {
+        **info,
+        **source_commit(),
+        "threads": int(threads),
+        "wall_time_s": summary["seconds"],
+        "epoch_time_s": round(sum(float(r["seconds"]) for r in summary["log"]), 3),
+        "epochs": summary["epochs"],
+        "best_epoch": summary["best_epoch"],
+        "resumed_from_epoch": summary["resumed_from_epoch"],
+        "checkpoint": ckpt.name,
+        "sha256": sha256_file(ckpt),
+        "train_log": summary["log"],
+    }
+    _atomic_write_text(
+        out_dir / "provenance.json", json.dumps(prov, indent=2, sort_keys=True) + "\n"
+    )
+    return prov

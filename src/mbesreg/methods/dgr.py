@@ -47,6 +47,7 @@ def register(
     context: MethodContext | None = None,
 ) -> MethodResult:
     """Register ``points_src`` onto ``points_ref`` ((N, 3) metres, pair frame) with DGR."""
+    from mbesreg.learned.checkpoint import model_voxel_size
     from mbesreg.learned.dgr import DGRModel, putative_correspondences, register_dgr
     from mbesreg.learned.ransac import seed_open3d
 
@@ -59,7 +60,8 @@ def register(
     try:
         t0 = time.perf_counter()
         seed_open3d(context.seed)
-        put = putative_correspondences(model.fcgf, points_src, points_ref, p["voxel_size_m"])
+        voxel = model_voxel_size(model, p["voxel_size_m"], method="dgr")
+        put = putative_correspondences(model.fcgf, points_src, points_ref, voxel)
         t1 = time.perf_counter()
         out = register_dgr(model, points_src, points_ref, p, putative=put, seed=context.seed)
         t2 = time.perf_counter()

@@ -34,7 +34,8 @@ __all__ = ["DEFAULTS", "DEFAULT_PARAMS", "features", "load_model", "register"]
 
 #: Registration parameters and their defaults (the paper's).
 DEFAULT_PARAMS: dict = {
-    "voxel_size_m": 1.0,
+    # None: the voxel size the model was trained at (1 m when its weights do not say)
+    "voxel_size_m": None,
     "ransac_n": 4,
     "ransac_iterations": 50_000,
     "ransac_confidence": 1.0,
@@ -65,6 +66,12 @@ def _fcgf_model(context: MethodContext | None):
     return model
 
 
+def _voxel_owner(context: MethodContext | None, model):
+    """The loaded model that records the training voxel size (a DGR model for its FCGF)."""
+    loaded = context.model if context is not None else None
+    return loaded if getattr(loaded, "voxel_size_m", None) is not None else model
+
+
 def register(
     points_src: np.ndarray,
     points_ref: np.ndarray,
@@ -74,18 +81,20 @@ def register(
     context: MethodContext | None = None,
 ) -> MethodResult:
     """Register ``points_src`` onto ``points_ref`` ((N, 3) metres, pair frame) with FCGF."""
+    from mbesreg.learned.checkpoint import model_voxel_size
     from mbesreg.learned.fcgf import extract_features
     from mbesreg.learned.ransac import ransac_on_feature_matching, seed_open3d
 
     p = with_defaults("fcgf", DEFAULT_PARAMS, params)
     model = _fcgf_model(context)
+    voxel = model_voxel_size(_voxel_owner(context, model), p["voxel_size_m"], method="fcgf")
     seed = context.seed if context is not None else 0
     prev_threads = torch.get_num_threads()
     torch.set_num_threads(max(1, int(threads)))
     try:
         t0 = time.perf_counter()
-        vox_src, f_src = extract_features(model, points_src, p["voxel_size_m"])
-        vox_ref, f_ref = extract_features(model, points_ref, p["voxel_size_m"])
+        vox_src, f_src = extract_features(model, points_src, voxel)
+        vox_ref, f_ref = extract_features(model, points_ref, voxel)
         f_src = f_src.float().cpu().numpy()
         f_ref = f_ref.float().cpu().numpy()
         t1 = time.perf_counter()
@@ -164,8 +173,11 @@ def load_model(path, params: dict | None = None, device: str = "auto"):
 
 def features(points: np.ndarray, params: dict | None, context: MethodContext | None = None):
     """(N, 32) per-point FCGF descriptors (each point carries its voxel's), for figures."""
+    from mbesreg.learned.checkpoint import model_voxel_size
     from mbesreg.learned.fcgf import extract_features
 
     p = {**DEFAULTS, **(params or {})}
-    vox, f = extract_features(_fcgf_model(context), points, p["voxel_size_m"])
+    model = _fcgf_model(context)
+    voxel = model_voxel_size(_voxel_owner(context, model), p["voxel_size_m"], method="fcgf")
+    vox, f = extract_features(model, points, voxel)
     return f.float().cpu().numpy()[vox.inverse]
