@@ -3,6 +3,7 @@
 #   make test       install if needed, then the whole test suite
 #   make benchmark  install if needed, then the default benchmark (snakemake --cores 2)
 #   make bench      install if needed, then the performance benchmarks under benchmarks/
+#   make models     install if needed, then retrain the model zoo (models/) from scratch
 #   make lint       ruff, snakefmt --check and snakemake --lint
 
 VENV ?= .venv
@@ -12,7 +13,7 @@ SYSTEM_PACKAGES := libusb-1.0-0 libgl1 libgomp1
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.mbesreg-installed
 
-.PHONY: install system-packages test benchmark bench lint format clean
+.PHONY: install system-packages test benchmark bench models lint format clean
 
 install: $(STAMP)
 
@@ -51,6 +52,13 @@ benchmark: install
 
 bench: install
 	$(BIN)/python benchmarks/run_all.py
+
+# The zoo's recipe (config/train-cpu.yaml), then the new checkpoints into models/ with a line
+# per model saying how close they come to the shipped files.
+models: install
+	$(BIN)/snakemake --cores $(CORES) models --configfile config/train-cpu.yaml
+	$(BIN)/mbesreg zoo update --from results/train-cpu/models --zoo models
+	$(BIN)/mbesreg zoo check --zoo models
 
 lint: install
 	$(BIN)/ruff check .

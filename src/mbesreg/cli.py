@@ -13,6 +13,8 @@ Examples::
     mbesreg ingest --format auto --output cube.zarr --survey bay R2Sonic2026_150708_0001.xtf
     mbesreg ingest --format npy --epsg 32712 --split test --output test.zarr pings/*.npy
     mbesreg info cube.zarr
+    mbesreg zoo update --from results/train-cpu/models --zoo models
+    mbesreg zoo check
 """
 
 from __future__ import annotations
@@ -293,10 +295,39 @@ def _run_info(args: argparse.Namespace) -> int:
     return 0
 
 
+# -- zoo ------------------------------------------------------------------------------------
+
+
+def _add_zoo(p: argparse.ArgumentParser) -> None:
+    p.add_argument("action", choices=["update", "check"],
+                   help="update: export a training run's models into the zoo and compare them "
+                   "with the shipped files; check: verify the zoo's files")  # fmt: skip
+    p.add_argument("--from", dest="source", type=Path, default=Path("results/train-cpu/models"),
+                   help="update: the run's models folder (default: %(default)s)")  # fmt: skip
+    p.add_argument("--zoo", type=Path, default=Path("models"),
+                   help="the zoo folder (default: %(default)s)")  # fmt: skip
+
+
+def _run_zoo(args: argparse.Namespace) -> int:
+    from .zoo import ZooError, check_zoo, update_zoo
+
+    try:
+        if args.action == "update":
+            lines = update_zoo(args.source, args.zoo)
+        else:
+            lines = check_zoo(args.zoo)
+    except ZooError as e:
+        raise CommandError(str(e)) from e
+    for line in lines:
+        print(line)
+    return 0
+
+
 #: Subcommands by name (the order is the order of ``mbesreg --help``).
 COMMANDS: dict[str, Command] = {
     "ingest": Command("read sonar files into a ping cube (zarr)", _add_ingest, _run_ingest),
     "info": Command("summarise a ping cube", _add_info, _run_info),
+    "zoo": Command("the model zoo: update it from a training run, or check it", _add_zoo, _run_zoo),
 }
 
 

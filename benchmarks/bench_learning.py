@@ -1,0 +1,311 @@
+"""Learning curves of the learned methods on 2 CPU cores, and the trained models' test scores.
+
+Each *variant* (a method and its training parameters) trains from scratch on the training
+survey's train split (pairs drawn afresh every epoch from the submaps, or the fixed pair
+files) with one torch thread; two variants run at a time, one per core. After every epoch
+the trainer logs the validation inlier ratio (IR, mutual-NN feature matches within 2 m) and
+feature match recall (FMR, IR > 5 %) of the val split (DGR also its validation registration
+success and inlier precision); the curves are drawn against the wall-clock training time in
+``docs/figures/learning_curves.png`` (one panel per method, FPFH's IR on the same val pairs
+as a reference line). At the end each trained model registers the default survey's test
+pairs (``results/dotson-sim``, every level) through the benchmark's own runner and metrics:
+test IR, FMR and recall per level, printed as a markdown table (the README's), with the
+issue's targets as one line each (FPFH's and GICP's figures from the default run's metrics).
+
+    python benchmarks/bench_learning.py                       # the recipes (cpu profiles)
+    python benchmarks/bench_learning.py --variant 'fcgf-1m:fcgf:{"voxel_size_m": 1.0}' ...
+    python benchmarks/bench_learning.py --from-results results/train-cpu/models  # no training
+
+Needs the training survey (``snakemake --cores 2 --configfile config/train-cpu.yaml
+train_data``) and the default run's test pairs and metrics (``make benchmark``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+ROOT = Path(__file__).resolve().parents[1]
+TRAIN = ROOT / "results" / "train-cpu"
+TEST = ROOT / "results" / "dotson-sim"
+OUT = ROOT / "results" / "bench_learning"
+FIGURE = ROOT / "docs" / "figures" / "learning_curves.png"
+LEVELS = ("0.2", "0.4", "0.6", "0.8", "1.0")
+TRAIN_LEVELS = (0.4, 0.6, 0.8, 1.0)
+#: The recipes: the ``cpu`` profiles, trained for the epochs the profile gives.
+RECIPES = ("fcgf-cpu:fcgf:{}", "dgr-cpu:dgr:{}")
+
+
+def parse_variant(text: str) -> dict:
+    """``name:method:json-params`` -> ``{name, method, params}`` (profile ``cpu`` unless
+    given; ``augment`` = ``fresh``/``fixed``, ``fcgf`` = the FCGF variant a DGR uses, and an
+    FCGF width (``channels``, ``tr_channels``: a profile of its own, based on ``cpu``) are
+    taken out of the params)."""
+    name, method, params = text.split(":", 2)
+    params = {"profile": "cpu", **json.loads(params or "{}")}
+    augment = params.pop("augment", "fresh")
+    fcgf = params.pop("fcgf", "fcgf-cpu")
+    arch = {k: params.pop(k) for k in ("channels", "tr_channels") if k in params}
+    return {"name": name, "method": method, "params": params, "augment": augment, "fcgf": fcgf,
+            "arch": arch}  # fmt: skip
+
+
+def _val_sources():
+    base = TRAIN / "pairs" / "val"
+    return [
+        (
+            str(base / f"overlap~{r:.1f}" / "pairs.parquet"),
+            str(base / f"overlap~{r:.1f}" / "clouds.zarr"),
+        )
+        for r in TRAIN_LEVELS
+    ]
+
+
+def train_one(v: dict, time_limit_s: float | None) -> dict:
+    """Train one variant in this process (one torch thread); returns its summary."""
+    import torch
+
+    from mbesreg.learned.data import SubmapPairs
+    from mbesreg.learned.train import train
+    from mbesreg.pairs import pair_config
+
+    torch.set_num_threads(1)
+    if v.get("arch"):
+        from mbesreg.learned import fcgf as fcgf_mod
+        from mbesreg.learned.train import TRAIN_DEFAULTS
+
+        base = v["params"].get("profile", "cpu")
+        fcgf_mod.FCGF_PROFILES[v["name"]] = {**fcgf_mod.FCGF_PROFILES[base], **v["arch"]}
+        TRAIN_DEFAULTS["fcgf"][v["name"]] = TRAIN_DEFAULTS["fcgf"][base]
+        v["params"]["profile"] = v["name"]
+    if v["augment"] == "fresh":
+        train_src = [SubmapPairs(TRAIN / "submaps", "train", TRAIN_LEVELS, pair_config({}))]
+    else:
+        base = TRAIN / "pairs" / "train"
+        train_src = [
+            (
+                str(base / f"overlap~{r:.1f}" / "pairs.parquet"),
+                str(base / f"overlap~{r:.1f}" / "clouds.zarr"),
+            )
+            for r in TRAIN_LEVELS
+        ]
+    fcgf = OUT / v["fcgf"] / "checkpoint.pt" if v["method"] == "dgr" else None
+    s = train(v["method"], train_src, _val_sources(), OUT / v["name"], v["params"],
+              device="cpu", seed=0, fcgf_checkpoint=fcgf, progress=False, threads=1,
+              time_limit_s=time_limit_s)  # fmt: skip
+    return {"name": v["name"], "seconds": s["seconds"], "epochs": len(s["log"])}
+
+
+def test_scores(name: str, adapter: str, checkpoint: Path) -> pd.DataFrame:
+    """The trained model on the default survey's test pairs: per-pair metrics, every level."""
+    os.environ["TQDM_DISABLE"] = "1"
+    from mbesreg.pipeline import compute_metrics
+    from mbesreg.predict import run_shard
+
+    frames = []
+    for r in LEVELS:
+        base = TEST / "pairs" / "test" / f"overlap~{r}"
+        out = OUT / name / "test"
+        out.mkdir(parents=True, exist_ok=True)
+        pairs, clouds = base / "pairs.parquet", base / "clouds.zarr"
+        n = len(pd.read_parquet(pairs, columns=["pair_id"]))
+        run_shard(pairs, clouds, out / f"pred-{r}.parquet", method=name, adapter=adapter,
+                  params={}, shard=0, shard_size=n, threads=1, model_path=checkpoint,
+                  device="cpu", progress=False)  # fmt: skip
+        m = compute_metrics(pairs, clouds, out / f"pred-{r}.parquet", out / f"metrics-{r}.parquet")
+        m.insert(0, "overlap", float(r))
+        frames.append(m)
+    return pd.concat(frames, ignore_index=True)
+
+
+def fpfh_val_ir() -> float:
+    """FPFH's mean IR on the val pairs of the training survey (the curves' reference)."""
+    from mbesreg.methods import get_adapter, resolve_params
+    from mbesreg.metrics.features import mutual_nearest_neighbours
+    from mbesreg.pairs import open_pairs
+
+    fpfh, params = get_adapter("fpfh"), resolve_params("fpfh", {})
+    irs = []
+    for pairs, clouds in _val_sources():
+        d = open_pairs(pairs, clouds)
+        for j in range(len(d)):
+            src, ref = np.asarray(d.src[j], float), np.asarray(d.ref[j], float)
+            fs, fr = fpfh.features(src, params), fpfh.features(ref, params)
+            i, k = mutual_nearest_neighbours(fs, fr)
+            T = d.T_ref_src_gt(j)
+            dist = np.linalg.norm(src[i] @ T[:3, :3].T + T[:3, 3] - ref[k], axis=1)
+            irs.append(float(np.mean(dist < 2.0)) if len(dist) else 0.0)
+    return float(np.mean(irs))
+
+
+def read_log(path: Path) -> list[dict]:
+    with open(path) as f:
+        return [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
+
+
+def plot(curves: dict[str, list[dict]], fpfh_ir: float) -> None:
+    """``learning_curves.png``: a column per method; val IR (log) above, val FMR (and DGR's
+    val registration success) below, against the training time."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    methods = sorted({n.split("-")[0] for n in curves})
+    fig = Figure(figsize=(5.0 * len(methods), 6.2))
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(2, len(methods), squeeze=False, sharex="col")
+    for col, m in enumerate(methods):
+        top, bottom = axes[0][col], axes[1][col]
+        for name, rows in curves.items():
+            if name.split("-")[0] != m:
+                continue
+            t = np.cumsum([r["seconds"] for r in rows]) / 60.0
+            (line,) = top.plot(t, [100 * r["val_ir"] for r in rows], marker="o", ms=3, label=name)
+            bottom.plot(t, [100 * r["val_fmr"] for r in rows], marker="o", ms=3,
+                        color=line.get_color(), label=f"{name} FMR")  # fmt: skip
+            if "val_succ_rate" in rows[0]:
+                bottom.plot(t, [100 * r["val_succ_rate"] for r in rows], ls=":", marker="^",
+                            ms=3, color=line.get_color(), label=f"{name} success")  # fmt: skip
+        top.axhline(100 * fpfh_ir, color="k", lw=1, ls="--", label="FPFH")
+        top.set_yscale("log")
+        top.set_ylabel("val inlier ratio at 2 m (%)")
+        top.set_title(m.upper())
+        top.legend(fontsize="x-small", loc="lower right")
+        bottom.set_ylim(-3, 103)
+        bottom.set_ylabel("val FMR / success (%)")
+        bottom.set_xlabel("training time, one thread (min)")
+        bottom.legend(fontsize="x-small", loc="upper left")
+    fig.tight_layout()
+    FIGURE.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(FIGURE, dpi=100, metadata={"Software": None})
+
+
+def summarize(scores: dict[str, pd.DataFrame]) -> pd.DataFrame:
+    """Mean IR (%), FMR (%) and recall (%) per (method, level) of per-pair metrics."""
+    rows = []
+    for name, df in scores.items():
+        for r, g in df.groupby("overlap"):
+            rows.append({"method": name, "effective_overlap": round(0.5 * r, 2),
+                         "ir_pct": 100 * g["ir"].mean(), "fmr_pct": 100 * g["fmr"].mean(),
+                         "recall_pct": 100 * g["recalled"].mean(), "n": len(g)})  # fmt: skip
+    return pd.DataFrame(rows)
+
+
+def reference_scores() -> pd.DataFrame:
+    """FPFH's and GICP's per-level scores from the default run's metrics."""
+    frames = {}
+    for m in ("fpfh", "gicp"):
+        f = TEST / "metrics" / f"{m}.parquet"
+        if f.is_file():
+            df = pd.read_parquet(f)
+            frames[m] = df[df["split"] == "test"]
+    return summarize(frames)
+
+
+def targets(table: pd.DataFrame, ref: pd.DataFrame) -> list[dict]:
+    """The issue's targets, measured on the default test pairs."""
+    out = []
+
+    if ref.empty:
+        raise SystemExit(f"no FPFH / GICP metrics in {TEST}/metrics: run `make benchmark` first")
+
+    def val(df, m, eo, col):
+        g = df[(df["method"] == m) & (df["effective_overlap"] == eo)]
+        return float(g[col].iloc[0]) if len(g) else float("nan")
+
+    fpfh_ir = val(ref, "fpfh", 0.5, "ir_pct")
+    for m in sorted(table["method"].unique()):
+        ir, fmr = val(table, m, 0.5, "ir_pct"), val(table, m, 0.5, "fmr_pct")
+        ratio = ir / fpfh_ir if fpfh_ir > 0 else float("nan")
+        out.append({"target": f"{m} IR at 50 % vs FPFH", "value": ratio, "unit": "x",
+                    "goal": ">= 10x", "ok": ratio >= 10,
+                    "detail": f"IR {ir:.2f} % vs FPFH {fpfh_ir:.2f} %"})  # fmt: skip
+        out.append({"target": f"{m} FMR at 50 %", "value": fmr, "unit": "%", "goal": ">= 50 %",
+                    "ok": fmr >= 50, "detail": "IR > 5 % at 2 m"})  # fmt: skip
+    for eo in (0.3, 0.4, 0.5):
+        best = max(val(table, m, eo, "recall_pct") for m in table["method"].unique())
+        g = val(ref, "gicp", eo, "recall_pct")
+        out.append({"target": f"best learned recall at {int(eo * 100)} % vs GICP", "value": best,
+                    "unit": "%", "goal": f">= GICP's {g:.1f} %", "ok": best >= g,
+                    "detail": "recall over all test pairs of the level"})  # fmt: skip
+    return out
+
+
+def _run_variants(variants: list[dict], time_limit_s: float | None, parallel: int) -> None:
+    """Each variant in its own interpreter (one thread each); FCGFs before DGRs."""
+
+    def one(v):
+        cmd = [sys.executable, __file__, "--train-one", json.dumps(v)]
+        if time_limit_s is not None:
+            cmd += ["--time-limit-s", str(time_limit_s)]
+        env = {**os.environ, "OMP_NUM_THREADS": "1"}
+        t0 = time.perf_counter()
+        p = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
+        if p.returncode != 0:
+            raise RuntimeError(f"variant {v['name']} failed:\n{p.stderr[-2000:]}")
+        print(f"trained {v['name']} in {time.perf_counter() - t0:.0f} s", flush=True)
+
+    for stage in ("fcgf", "dgr"):
+        batch = [v for v in variants if v["method"] == stage]
+        with ThreadPoolExecutor(max_workers=parallel) as ex:
+            list(ex.map(one, batch))
+
+
+def main(argv=None) -> int:
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from _common import print_targets
+
+    from mbesreg.tables import pivot_markdown
+
+    ap = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
+    ap.add_argument("--variant", action="append", help="name:method:json (default: recipes)")
+    ap.add_argument("--time-limit-s", type=float, default=None, help="per variant")
+    ap.add_argument("--parallel", type=int, default=2, help="variants at a time (1 thread each)")
+    ap.add_argument("--from-results", type=Path, help="score these trained models, no training")
+    ap.add_argument("--no-test", action="store_true", help="curves only")
+    ap.add_argument("--train-one", help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.train_one:
+        print(json.dumps(train_one(json.loads(args.train_one), args.time_limit_s)))
+        return 0
+    if not (TRAIN / "submaps" / "manifest.parquet").is_file():
+        raise SystemExit(f"no training survey at {TRAIN}: run snakemake --cores 2 "
+                         "--configfile config/train-cpu.yaml train_data")  # fmt: skip
+    variants = [parse_variant(t) for t in (args.variant or RECIPES)]
+    src = args.from_results or OUT
+    if not args.from_results:
+        _run_variants(variants, args.time_limit_s, args.parallel)
+    curves = {v["name"]: read_log(src / v["name"] / "train_log.csv") for v in variants}
+    fpfh_ir = fpfh_val_ir()
+    plot(curves, fpfh_ir)
+    print(f"FPFH val IR {100 * fpfh_ir:.3f} %; figure {FIGURE.relative_to(ROOT)}")
+    for name, rows in curves.items():
+        t = sum(r["seconds"] for r in rows)
+        best = max(rows, key=lambda r: (r["val_fmr"], r["val_ir"]))
+        print(f"{name}: {len(rows)} epochs, {t / 60:.1f} min; best val IR "
+              f"{100 * best['val_ir']:.2f} % FMR {100 * best['val_fmr']:.0f} % "
+              f"(epoch {int(best['epoch'])})")  # fmt: skip
+    if args.no_test:
+        return 0
+    scores = {v["name"]: test_scores(v["name"], v["method"], src / v["name"] / "checkpoint.pt")
+              for v in variants}  # fmt: skip
+    table = summarize(scores)
+    ref = reference_scores()
+    both = pd.concat([table, ref], ignore_index=True)
+    for col, title in (("ir_pct", "IR (%)"), ("fmr_pct", "FMR (%)"), ("recall_pct", "recall (%)")):
+        print(f"\ntest {title}, mean over the pairs of each effective overlap:")
+        print(pivot_markdown(both, col, fmt="{:.2f}"))
+    return print_targets(targets(table, ref))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
