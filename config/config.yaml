@@ -137,10 +137,27 @@ methods:
   # FPFH correspondences + a 4-DoF RANSAC (yaw + translation: roll and pitch come from the
   # INS), 2-point samples, early stop at 99.9 % confidence, refinement on the inliers.
   fpfh_4dof: {adapter: fpfh_4dof}
-  # Learned, in plain PyTorch, trained here on the train split (model selection on val).
-  # `tiny` profiles train in about a minute each on 2 CPU cores; `full` is the paper's
-  # architecture (config/paper.yaml). FCGF: ResUNetBN2C features + Open3D RANSAC (n = 4,
-  # 50k iterations). DGR: FCGF's features (frozen) + a 6-D inlier classifier + weighted
-  # Procrustes (safeguard RANSAC capped at 80k iterations), ICP refinement.
-  fcgf: {adapter: fcgf, train: {profile: tiny}}
-  dgr: {adapter: dgr, features_from: fcgf, train: {profile: tiny}}
+  # Learned, in plain PyTorch: the model zoo's `cpu` models (models/README.md), trained from
+  # scratch on 2 CPU cores by config/train-cpu.yaml (`make models`) on another simulated
+  # survey's train split; checked by sha256 and architecture when imported. FCGF:
+  # ResUNetBN2C features at 2 m voxels + Open3D RANSAC (n = 4, 50k iterations, the paper's).
+  # fcgf_4dof: the same features + fpfh_4dof's yaw + translation RANSAC. DGR: FCGF's features
+  # (frozen) + a 6-D inlier classifier + weighted Procrustes (safeguard RANSAC capped at 80k
+  # iterations), ICP refinement. To train here instead, replace weights/weights_sha256/profile
+  # by `train: {profile: cpu}` (dgr also needs `features_from: fcgf`).
+  fcgf:
+    adapter: fcgf
+    weights: models/fcgf-cpu.pt
+    weights_sha256: 62841851837a32c347649dba90fab8cdbb35bd0781823247004e78337a023e5b
+    profile: cpu
+  fcgf_4dof:
+    adapter: fcgf
+    params: {ransac_method: 4dof}
+    weights: models/fcgf-cpu.pt
+    weights_sha256: 62841851837a32c347649dba90fab8cdbb35bd0781823247004e78337a023e5b
+    profile: cpu
+  dgr:
+    adapter: dgr
+    weights: models/dgr-cpu.pt
+    weights_sha256: 62a8dc56620847fdf78f8cfa178679193853f30073e0e6f6c0ad7708875df284
+    profile: cpu

@@ -194,7 +194,8 @@ def _table(index: dict[str, dict]) -> str:
     for name in sorted(index):
         e = index[name]
         data = "; ".join(
-            str(d).split("|levels")[0].replace("results/", "") for d in e["train_pairs"] or []
+            str(d).split("|levels")[0].replace("results/", "").replace("|", " ")
+            for d in e["train_pairs"] or []
         )
         minutes = "-" if e["train_time_s"] is None else f"{e['train_time_s'] / 60:.1f} min"
         lines.append(
