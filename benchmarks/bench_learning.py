@@ -15,6 +15,8 @@ issue's targets as one line each (FPFH's and GICP's figures from the default run
     python benchmarks/bench_learning.py                       # the recipes (cpu profiles)
     python benchmarks/bench_learning.py --variant 'fcgf-1m:fcgf:{"voxel_size_m": 1.0}' ...
     python benchmarks/bench_learning.py --from-results results/train-cpu/models  # no training
+    python benchmarks/bench_learning.py --generalisation   # the zoo on two unseen surveys
+    python benchmarks/bench_learning.py --targets          # the targets, from `make benchmark`
 
 Needs the training survey (``snakemake --cores 2 --configfile config/train-cpu.yaml
 train_data``) and the default run's test pairs and metrics (``make benchmark``).
@@ -106,26 +108,103 @@ def train_one(v: dict, time_limit_s: float | None) -> dict:
     return {"name": v["name"], "seconds": s["seconds"], "epochs": len(s["log"])}
 
 
-def test_scores(name: str, adapter: str, checkpoint: Path) -> pd.DataFrame:
-    """The trained model on the default survey's test pairs: per-pair metrics, every level."""
+def score_pairs(
+    name: str,
+    adapter: str,
+    checkpoint: Path | None,
+    *,
+    params: dict | None = None,
+    pairs_of=None,
+    out: Path | None = None,
+) -> pd.DataFrame:
+    """One method on test pairs of every level, through the benchmark's runner and metrics:
+    per-pair metrics. ``pairs_of(level)`` gives ``(pairs.parquet, clouds.zarr)``; by default
+    the default survey's test pairs."""
     os.environ["TQDM_DISABLE"] = "1"
     from mbesreg.pipeline import compute_metrics
     from mbesreg.predict import run_shard
 
+    def default_pairs(r):
+        base = TEST / "pairs" / "test" / f"overlap~{r}"
+        return base / "pairs.parquet", base / "clouds.zarr"
+
+    pairs_of = pairs_of or default_pairs
+    out = out or OUT / name / "test"
+    out.mkdir(parents=True, exist_ok=True)
     frames = []
     for r in LEVELS:
-        base = TEST / "pairs" / "test" / f"overlap~{r}"
-        out = OUT / name / "test"
-        out.mkdir(parents=True, exist_ok=True)
-        pairs, clouds = base / "pairs.parquet", base / "clouds.zarr"
+        pairs, clouds = pairs_of(r)
         n = len(pd.read_parquet(pairs, columns=["pair_id"]))
-        run_shard(pairs, clouds, out / f"pred-{r}.parquet", method=name, adapter=adapter,
-                  params={}, shard=0, shard_size=n, threads=1, model_path=checkpoint,
-                  device="cpu", progress=False)  # fmt: skip
-        m = compute_metrics(pairs, clouds, out / f"pred-{r}.parquet", out / f"metrics-{r}.parquet")
+        pred, metrics = out / f"pred-{r}.parquet", out / f"metrics-{r}.parquet"
+        run_shard(pairs, clouds, pred, method=name, adapter=adapter, params=params or {},
+                  shard=0, shard_size=n, threads=1, model_path=checkpoint, device="cpu",
+                  progress=False)  # fmt: skip
+        m = compute_metrics(pairs, clouds, pred, metrics)
         m.insert(0, "overlap", float(r))
         frames.append(m)
     return pd.concat(frames, ignore_index=True)
+
+
+#: Methods scored on the generalisation surveys: name -> (adapter, params, zoo file or None).
+GENERALISATION_METHODS = {
+    "fcgf": ("fcgf", {}, "fcgf-cpu.pt"),
+    "fcgf_4dof": ("fcgf", {"ransac_method": "4dof"}, "fcgf-cpu.pt"),
+    "dgr": ("dgr", {}, "dgr-cpu.pt"),
+    "fpfh": ("fpfh", {}, None),
+    "fpfh_4dof": ("fpfh_4dof", {}, None),
+    "gicp_small": ("gicp_small", {}, None),
+}
+
+
+def generalisation_surveys() -> dict[str, dict]:
+    """Test blocks the zoo never saw: the default survey with another seed, and the real
+    terrain option (the shared NAVO BAG, a flat 52 m deep bay: 40 m altitude, 140 m swath)."""
+    import yaml
+
+    from mbesreg.config import validate_schema
+
+    cfg = validate_schema(yaml.safe_load((ROOT / "config" / "config.yaml").read_text()))
+    sim = dict(cfg["simulator"])
+    test = sim["blocks"]["test"]
+    out = {"seed 1": {**sim, "seed": 1, "blocks": {"test": test}}}
+    bag = ROOT.parent / "shared" / "real-mbes" / "NAVO_JD211_2m_UTM.bag"
+    if bag.is_file():
+        from mbesreg.simulate.terrain import load_bag
+
+        t = load_bag(bag)
+        ii, jj = np.nonzero(np.isfinite(t.Z))
+        x0, y0 = float(np.median(ii)) * t.resolution_m, float(np.median(jj)) * t.resolution_m
+        out["bag terrain"] = {
+            **sim, "terrain": "bag", "bag_path": str(bag), "vehicle": {"altitude_m": 40.0},
+            "blocks": {"test": {**test, "origin_m": [x0 - 150.0, y0], "line_length_m": 300.0}},
+        }  # fmt: skip
+    else:
+        print(f"skipping the bag-terrain survey: {bag} not found")
+    return out
+
+
+def generalisation(zoo: Path) -> pd.DataFrame:
+    """Recall, IR and FMR of the zoo models and the classical references on each survey."""
+    from _common import _survey_to_pairs
+
+    rows = []
+    for label, sim in generalisation_surveys().items():
+        d = OUT / "generalisation" / label.replace(" ", "-")
+        d.mkdir(parents=True, exist_ok=True)
+        if not all((d / f"pairs-{r}.parquet").is_file() for r in LEVELS):
+            _survey_to_pairs(d, sim, {}, LEVELS)
+
+        def pairs_of(r, d=d):
+            return d / f"pairs-{r}.parquet", d / f"clouds-{r}.zarr"
+
+        for name, (adapter, params, file) in GENERALISATION_METHODS.items():
+            ckpt = zoo / file if file else None
+            df = score_pairs(name, adapter, ckpt, params=params, pairs_of=pairs_of,
+                             out=d / name)  # fmt: skip
+            t = summarize({name: df})
+            t.insert(0, "survey", label)
+            rows.append(t)
+    return pd.concat(rows, ignore_index=True)
 
 
 def fpfh_val_ir() -> float:
@@ -154,8 +233,9 @@ def read_log(path: Path) -> list[dict]:
 
 
 def plot(curves: dict[str, list[dict]], fpfh_ir: float) -> None:
-    """``learning_curves.png``: a column per method; val IR (log) above, val FMR (and DGR's
-    val registration success) below, against the training time."""
+    """``learning_curves.png``: a column per method, against the training time: FCGF's val
+    IR (log; FPFH's as a line) above and its val FMR below; DGR's val inlier precision and
+    the putative (k = 1) inlier ratio above, its val registration success below."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -169,15 +249,25 @@ def plot(curves: dict[str, list[dict]], fpfh_ir: float) -> None:
             if name.split("-")[0] != m:
                 continue
             t = np.cumsum([r["seconds"] for r in rows]) / 60.0
-            (line,) = top.plot(t, [100 * r["val_ir"] for r in rows], marker="o", ms=3, label=name)
+            if "val_inlier_precision" in rows[0]:  # DGR: its inlier network, not FCGF's IR
+                (line,) = top.plot(t, [100 * r["val_inlier_precision"] for r in rows],
+                                   marker="o", ms=3, label=f"{name} inlier precision")  # fmt: skip
+                top.plot(t, [100 * r["val_putative_inlier_ratio"] for r in rows], ls="--",
+                         color=line.get_color(), label=f"{name} putative inlier ratio")  # fmt: skip
+            else:
+                (line,) = top.plot(t, [100 * r["val_ir"] for r in rows], marker="o", ms=3,
+                                   label=name)  # fmt: skip
             bottom.plot(t, [100 * r["val_fmr"] for r in rows], marker="o", ms=3,
                         color=line.get_color(), label=f"{name} FMR")  # fmt: skip
             if "val_succ_rate" in rows[0]:
                 bottom.plot(t, [100 * r["val_succ_rate"] for r in rows], ls=":", marker="^",
                             ms=3, color=line.get_color(), label=f"{name} success")  # fmt: skip
-        top.axhline(100 * fpfh_ir, color="k", lw=1, ls="--", label="FPFH")
+        if m == "fcgf":
+            top.axhline(100 * fpfh_ir, color="k", lw=1, ls="--", label="FPFH")
+            top.set_ylabel("val inlier ratio at 2 m (%)")
+        else:
+            top.set_ylabel("val correspondences (%)")
         top.set_yscale("log")
-        top.set_ylabel("val inlier ratio at 2 m (%)")
         top.set_title(m.upper())
         top.legend(fontsize="x-small", loc="lower right")
         bottom.set_ylim(-3, 103)
@@ -200,10 +290,15 @@ def summarize(scores: dict[str, pd.DataFrame]) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def reference_scores() -> pd.DataFrame:
-    """FPFH's and GICP's per-level scores from the default run's metrics."""
+#: The default config's learned methods (the zoo's models) in the default run's metrics.
+ZOO_METHODS = ("fcgf", "fcgf_4dof", "dgr")
+
+
+def reference_scores(methods=("fpfh", "gicp")) -> pd.DataFrame:
+    """Per-level scores of ``methods`` from the default run's metrics (FPFH and GICP: the
+    targets' references)."""
     frames = {}
-    for m in ("fpfh", "gicp"):
+    for m in methods:
         f = TEST / "metrics" / f"{m}.parquet"
         if f.is_file():
             df = pd.read_parquet(f)
@@ -272,10 +367,27 @@ def main(argv=None) -> int:
     ap.add_argument("--parallel", type=int, default=2, help="variants at a time (1 thread each)")
     ap.add_argument("--from-results", type=Path, help="score these trained models, no training")
     ap.add_argument("--no-test", action="store_true", help="curves only")
+    ap.add_argument("--generalisation", action="store_true",
+                    help="only: the zoo on two unseen surveys")  # fmt: skip
+    ap.add_argument("--targets", action="store_true",
+                    help="only: the targets on the default run")  # fmt: skip
     ap.add_argument("--train-one", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.train_one:
         print(json.dumps(train_one(json.loads(args.train_one), args.time_limit_s)))
+        return 0
+    if args.targets:
+        # the zoo's models as the default benchmark ran them (`make benchmark`)
+        table = reference_scores(ZOO_METHODS)
+        if table.empty:
+            raise SystemExit(f"no learned-method metrics in {TEST}/metrics: run `make benchmark`")
+        return print_targets(targets(table, reference_scores()))
+    if args.generalisation:
+        table = generalisation(ROOT / "models")
+        for label, g in table.groupby("survey", sort=False):
+            for col, title in (("recall_pct", "recall (%)"), ("ir_pct", "IR (%)")):
+                print(f"\n{label}: test {title}")
+                print(pivot_markdown(g, col, fmt="{:.1f}"))
         return 0
     if not (TRAIN / "submaps" / "manifest.parquet").is_file():
         raise SystemExit(f"no training survey at {TRAIN}: run snakemake --cores 2 "
@@ -290,13 +402,15 @@ def main(argv=None) -> int:
     print(f"FPFH val IR {100 * fpfh_ir:.3f} %; figure {FIGURE.relative_to(ROOT)}")
     for name, rows in curves.items():
         t = sum(r["seconds"] for r in rows)
-        best = max(rows, key=lambda r: (r["val_fmr"], r["val_ir"]))
+        keys = ("val_succ_rate", "val_inlier_precision") if "val_succ_rate" in rows[0] else (
+            "val_fmr", "val_ir")  # fmt: skip
+        best = max(rows, key=lambda r: tuple(r[k] for k in keys))  # the trainer's selection
         print(f"{name}: {len(rows)} epochs, {t / 60:.1f} min; best val IR "
               f"{100 * best['val_ir']:.2f} % FMR {100 * best['val_fmr']:.0f} % "
               f"(epoch {int(best['epoch'])})")  # fmt: skip
     if args.no_test:
         return 0
-    scores = {v["name"]: test_scores(v["name"], v["method"], src / v["name"] / "checkpoint.pt")
+    scores = {v["name"]: score_pairs(v["name"], v["method"], src / v["name"] / "checkpoint.pt")
               for v in variants}  # fmt: skip
     table = summarize(scores)
     ref = reference_scores()

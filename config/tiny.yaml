@@ -12,7 +12,7 @@ simulator:
   blocks:
     # 200 pings -> 6 submaps -> 2 + 4 + 6 = 12 test pairs over the three levels
     test: {n_pings: 200, origin_m: [0.0, 0.0], heading_deg: 90.0, line_length_m: 600.0}
-    # 240 pings -> 8 submaps -> 26 training pairs (levels 0.4-1.0)
+    # 240 pings -> 8 submaps -> 26 training pairs per epoch (levels 0.4-1.0, drawn afresh)
     train: {n_pings: 240, origin_m: [0.0, 1000.0], heading_deg: 90.0, line_length_m: 600.0}
     # 160 pings -> 4 submaps -> 10 validation pairs
     val: {n_pings: 160, origin_m: [800.0, 1000.0], heading_deg: 90.0, line_length_m: 600.0}
@@ -43,7 +43,7 @@ methods:
   # 5,000 RANSAC iterations instead of 50,000: speed only
   fpfh: {adapter: fpfh, params: {ransac_iterations: 5000}}
   fpfh_4dof: {adapter: fpfh_4dof}
-  # the tiny training profiles, one epoch (the default config trains two)
+  # the tiny training profiles, one epoch (the default config uses the model zoo, models/)
   fcgf: {adapter: fcgf, train: {profile: tiny, epochs: 1}, params: {ransac_iterations: 5000}}
   # 5,000 safeguard RANSAC iterations instead of 80,000: speed only
   dgr: {adapter: dgr, features_from: fcgf, train: {profile: tiny, epochs: 1},

@@ -5,10 +5,12 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
 _env = dict(os.environ)
+import bench_fcgf_step  # noqa: E402
 import bench_fpfh_4dof  # noqa: E402  (sets OMP_NUM_THREADS=1 for its own runs: undone below)
 import bench_memory  # noqa: E402
 
@@ -56,3 +58,46 @@ def test_fpfh_4dof_summary_ratios():
     assert s["speedup_bound"] == pytest.approx(0.32 / 0.2)
     assert s["fpfh_4dof"]["recall"] == pytest.approx(2 / 3)
     assert s["fpfh"]["n_recalled"] == 0
+
+
+def test_learning_variants_summary_and_targets():
+    import bench_learning
+    import pandas as pd
+
+    v = bench_learning.parse_variant(
+        'fcgf-w16:fcgf:{"lr": 0.003, "augment": "fixed", "channels": [16, 32, 64, 128]}'
+    )
+    assert v["params"] == {"profile": "cpu", "lr": 0.003}
+    assert v["augment"] == "fixed" and v["arch"] == {"channels": [16, 32, 64, 128]}
+    assert bench_learning.parse_variant("dgr-cpu:dgr:{}")["fcgf"] == "fcgf-cpu"
+
+    def per_pair(ir, recalled):  # two pairs at r = 1.0 (50 %), two at r = 0.6 (30 %)
+        return pd.DataFrame({"overlap": [1.0, 1.0, 0.6, 0.6], "ir": ir,
+                             "fmr": [x > 0.05 for x in ir], "recalled": recalled})  # fmt: skip
+
+    table = bench_learning.summarize({"fcgf": per_pair([0.08, 0.02, 0.01, 0.0],
+                                                       [True, False, True, True])})  # fmt: skip
+    row = table[table["effective_overlap"] == 0.5].iloc[0]
+    assert (row["ir_pct"], row["fmr_pct"], row["recall_pct"]) == (5.0, 50.0, 50.0)
+    ref = bench_learning.summarize({
+        "fpfh": per_pair([0.004, 0.004, 0.002, 0.0], [False] * 4),
+        "gicp": per_pair([0.0] * 4, [True, True, False, True]),
+    })  # fmt: skip
+    got = {t["target"]: (round(t["value"], 6), t["ok"])
+           for t in bench_learning.targets(table, ref)}  # fmt: skip
+    assert got["fcgf IR at 50 % vs FPFH"] == (12.5, True)  # 5 % vs 0.4 %
+    assert got["fcgf FMR at 50 %"] == (50.0, True)
+    assert got["best learned recall at 50 % vs GICP"] == (50.0, False)  # GICP 100 %
+    assert got["best learned recall at 30 % vs GICP"] == (100.0, True)  # GICP 50 %
+
+
+def test_fcgf_step_baseline_and_new_convolution_agree():
+    # a small cloud and two timed steps each: the bookkeeping and the agreement check
+    res = bench_fcgf_step.compare("tiny", n_points=600, rounds=2, threads=1)
+    assert res["agree"]
+    assert res["loss"][0] == pytest.approx(res["loss"][1], rel=bench_fcgf_step.LOSS_RTOL)
+    assert res["grad_rel"] <= bench_fcgf_step.GRAD_RTOL
+    assert [len(v) for v in res["times"].values()] == [2, 2]
+    s = bench_fcgf_step.summarize(res)
+    assert s["ratio"] == pytest.approx(s["baseline"]["median"] / s["new"]["median"])
+    assert not torch.are_deterministic_algorithms_enabled()  # restored

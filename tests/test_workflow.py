@@ -7,6 +7,7 @@ slowest test of the suite (about 2 minutes on 2 cores) and part of the default r
 
 from __future__ import annotations
 
+import json
 import re
 import shutil
 import subprocess
@@ -94,12 +95,18 @@ def test_tiny_run_outputs(tiny_run):
         assert (res / stage).exists(), stage
     for r in ("0.2", "0.6", "1.0"):  # the tiny config's three levels
         assert (res / "pairs" / "test" / f"overlap~{r}" / "pairs.parquet").is_file()
-    for split, levels in (("train", ("0.4", "0.6", "0.8", "1.0")), ("val", ("0.4", "1.0"))):
-        for r in levels:  # the learned methods' training and validation pairs
-            assert (res / "pairs" / split / f"overlap~{r}" / "pairs.parquet").is_file()
+    for r in ("0.4", "1.0"):  # the learned methods' validation pairs
+        assert (res / "pairs" / "val" / f"overlap~{r}" / "pairs.parquet").is_file()
+    # training draws its pairs afresh from the submaps (training.augment: fresh)
+    assert not (res / "pairs" / "train").exists()
     for m in ("fcgf", "dgr"):
-        for f in ("checkpoint.pt", "config.json", "train_log.csv", "train_log.png"):
+        for f in ("checkpoint.pt", "config.json", "train_log.csv", "train_log.png",
+                  "provenance.json"):  # fmt: skip
             assert (res / "models" / m / f).is_file(), (m, f)
+        prov = json.loads((res / "models" / m / "provenance.json").read_text())
+        assert prov["train_pairs"] == [
+            "results/tiny-sim/submaps|train|levels 0.4,0.6,0.8,1.0|fresh draw per epoch"
+        ]
     for f in ("consistency", "transformation", "correspondence", "example_pair", "trajectory"):
         for ext in ("png", "pdf"):
             path = res / "figures" / f"{f}.{ext}"

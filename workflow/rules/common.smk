@@ -18,6 +18,13 @@ from mbesreg.methods import ADAPTERS, adapter_source_hash
 from mbesreg.pairs import index_step
 
 validate(config, schema="../schemas/config.schema.yaml")
+# weights given relative to the repository (the model zoo, models/) also work from another
+# working directory (snakemake -d)
+for _spec in config["methods"].values():
+    _w = _spec.get("weights")
+    if _w and not Path(_w).is_absolute() and not Path(_w).exists():
+        if (Path(workflow.basedir) / _w).exists():
+            _spec["weights"] = str(Path(workflow.basedir) / _w)
 check_config(config)
 
 SURVEY = config["survey"]["name"]
@@ -116,6 +123,7 @@ def train_inputs(wildcards):
     inputs = {"val_pairs": vp, "val_clouds": vc}
     if config["training"]["augment"] == "fresh":
         inputs["train_submaps"] = f"results/{wildcards.survey}/submaps/manifest.parquet"
+        inputs["train_store"] = f"results/{wildcards.survey}/submaps/submaps.zarr"
     else:
         tp, tc = _pairs_at(wildcards.survey, "train", PAIR_LEVELS.get("train", []))
         inputs.update({"train_pairs": tp, "train_clouds": tc})
