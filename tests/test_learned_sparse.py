@@ -9,6 +9,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
+from mbesreg.learned import kernel_map
 from mbesreg.learned.sparse import (
     HYPERCROSS,
     HYPERCUBE,
@@ -314,3 +315,169 @@ def test_hand_written_backward_equals_autograd_and_keeps_only_its_inputs(transpo
     assert torch.allclose(gk, want[1], rtol=0, atol=1e-12)
     with torch.no_grad():
         assert sparse_conv(feats, kernel, kmap, transpose=transpose).grad_fn is None
+
+
+# --- the two evaluations of the convolution (im2col and grouped per-offset products) ---
+
+
+def _conv_both(feats, kernel, kmap, transpose, g):
+    """Output and (feats, kernel) gradients of each method for the output gradient ``g``."""
+    res = {}
+    for method in ("im2col", "offsets"):
+        out = sparse_conv(feats, kernel, kmap, transpose=transpose, method=method)
+        res[method] = (out, *torch.autograd.grad(out, (feats, kernel), g))
+    return res
+
+
+@pytest.mark.parametrize(
+    ("kernel_size", "stride", "transpose"),
+    [(3, 1, False), (5, 1, False), (3, 2, False), (3, 1, True), (3, 2, True)],
+)
+def test_im2col_and_offsets_equal_dense_convolutions(kernel_size, stride, transpose):
+    torch.manual_seed(4)
+    shape = (6, 5, 4)
+    coords = _grid(shape)
+    x = SparseTensor.from_coords(coords, torch.zeros(len(coords), 1, dtype=torch.float64))
+    kmap = x.manager.kernel_map(1, stride, kernel_size)
+    n_src = kmap.n_out if transpose else kmap.n_in
+    feats = torch.randn(n_src, 3, dtype=torch.float64, requires_grad=True)
+    kernel = torch.randn(len(kmap), 3, 2, dtype=torch.float64, requires_grad=True)
+    w = _dense_weight(kernel, kernel_size, transpose).detach().clone().requires_grad_(True)
+    c_fine, c_coarse = x.manager.coords(1), x.manager.coords(stride)
+    if not transpose:
+        dense_in = _dense(c_fine, feats, shape)
+        ref = F.conv3d(dense_in, w, padding=kernel_size // 2, stride=stride)
+        c = c_coarse // stride
+        ref_rows = ref[0][:, c[:, 1], c[:, 2], c[:, 3]].T
+    else:
+        coarse_shape = tuple(int(c_coarse[:, i].max()) // stride + 1 for i in (1, 2, 3))
+        cc = c_coarse // stride
+        d_in = torch.zeros((1, 3, *coarse_shape), dtype=torch.float64)
+        d_in[0, :, cc[:, 1], cc[:, 2], cc[:, 3]] = feats.T
+        pad = kernel_size // 2
+        out_pad = tuple(s - ((cs - 1) * stride - 2 * pad + kernel_size)
+                        for s, cs in zip(shape, coarse_shape, strict=True))  # fmt: skip
+        ref = F.conv_transpose3d(d_in, w, stride=stride, padding=pad, output_padding=out_pad)
+        ref_rows = ref[0][:, c_fine[:, 1], c_fine[:, 2], c_fine[:, 3]].T
+    g = torch.randn_like(ref_rows)
+    gf_ref, gw_ref = torch.autograd.grad(ref_rows, (feats, w), g)
+    for method, (out, gf, gk) in _conv_both(feats, kernel, kmap, transpose, g).items():
+        assert torch.allclose(out, ref_rows, rtol=0, atol=1e-12), method
+        assert torch.allclose(gf, gf_ref, rtol=0, atol=1e-12), method
+        assert torch.allclose(_dense_weight(gk, kernel_size, transpose), gw_ref, atol=1e-12)
+
+
+def _sparse_set(seed, n=500, size=10, dimension=3):
+    rng = np.random.default_rng(seed)
+    pts = np.unique(rng.integers(-size, size, (n, dimension)), axis=0)
+    batch = rng.integers(0, 2, (len(pts), 1))
+    return torch.from_numpy(np.unique(np.concatenate([batch, pts], axis=1), axis=0))
+
+
+@pytest.mark.parametrize(
+    ("dimension", "region", "in_stride", "out_stride", "kernel_size", "transpose"),
+    [(3, HYPERCUBE, 1, 1, 3, False), (3, HYPERCUBE, 1, 1, 5, False),
+     (3, HYPERCUBE, 1, 2, 3, False), (3, HYPERCUBE, 2, 4, 3, True),
+     (6, HYPERCROSS, 1, 1, 3, False), (6, HYPERCROSS, 1, 2, 3, True)],
+)  # fmt: skip
+def test_im2col_equals_offsets_and_brute_force_on_sparse_sets(
+    dimension, region, in_stride, out_stride, kernel_size, transpose, monkeypatch
+):
+    monkeypatch.setattr(kernel_map, "_DENSE_MIN_FILL", 0.0)  # keep every neighbour matrix
+    torch.manual_seed(6)
+    size = 10 if dimension == 3 else 2
+    coords = _sparse_set(7, n=600, size=size, dimension=dimension)
+    mgr = SparseTensor.from_coords(coords, torch.zeros(len(coords), 1)).manager
+    kmap = mgr.kernel_map(in_stride, out_stride, kernel_size, region)
+    assert kmap.has_matrix
+    n_src = kmap.n_out if transpose else kmap.n_in
+    feats = torch.randn(n_src, 4, dtype=torch.float64, requires_grad=True)
+    kernel = torch.randn(len(kmap), 4, 3, dtype=torch.float64, requires_grad=True)
+    g = torch.randn(kmap.n_in if transpose else kmap.n_out, 3, dtype=torch.float64)
+    res = _conv_both(feats, kernel, kmap, transpose, g)
+    ref = _autograd_conv(feats, kernel, kmap, transpose)
+    want = (ref, *torch.autograd.grad(ref, (feats, kernel), g))
+    for method, got in res.items():
+        for a, b in zip(got, want, strict=True):
+            assert torch.allclose(a, b, rtol=0, atol=1e-12), method
+    if not transpose:  # and against the brute-force sum over coordinates
+        offsets = kernel_offsets(dimension, kernel_size, region).numpy()
+        brute = _brute_conv(mgr.coords(in_stride).numpy(), feats.detach().numpy(),
+                            kernel.detach().numpy(), offsets, in_stride,
+                            mgr.coords(out_stride).numpy())  # fmt: skip
+        assert np.allclose(res["im2col"][0].detach().numpy(), brute, rtol=0, atol=1e-12)
+
+
+def test_im2col_with_a_frozen_input_and_chunked_products(monkeypatch):
+    from mbesreg.learned import sparse as sp
+
+    monkeypatch.setattr(kernel_map, "_DENSE_MIN_FILL", 0.0)
+    torch.manual_seed(8)
+    coords = _sparse_set(9, n=800)
+    mgr = SparseTensor.from_coords(coords, torch.zeros(len(coords), 1)).manager
+    kmap = mgr.kernel_map(1, 1, 5)
+    feats = torch.randn(kmap.n_in, 2, dtype=torch.float64)  # no gradient: a first layer
+    kernel = torch.randn(125, 2, 3, dtype=torch.float64, requires_grad=True)
+    g = torch.randn(kmap.n_out, 3, dtype=torch.float64)
+    whole = {}
+    for method in ("im2col", "offsets"):
+        out = sparse_conv(feats, kernel, kmap, method=method)
+        whole[method] = (out, *torch.autograd.grad(out, kernel, g))
+    monkeypatch.setattr(sp, "_IM2COL_CHUNK", 64)  # a few rows per gather
+    monkeypatch.setattr(sp, "_PAIR_CHUNK", 64)  # one group per offset
+    for method in ("im2col", "offsets"):
+        out = sparse_conv(feats, kernel, kmap, method=method)
+        assert len(out.grad_fn.saved_tensors) == 2  # feats and kernel only
+        (gk,) = torch.autograd.grad(out, kernel, g)
+        assert torch.allclose(out, whole["offsets"][0], rtol=0, atol=1e-12), method
+        assert torch.allclose(gk, whole["offsets"][1], rtol=0, atol=1e-12), method
+    assert torch.allclose(whole["im2col"][1], whole["offsets"][1], rtol=0, atol=1e-12)
+
+
+def test_conv_method_follows_the_occupancy():
+    from mbesreg.learned.sparse import conv_method
+
+    full = SparseTensor.from_coords(_grid((12, 12, 12)), torch.ones(12**3, 1)).manager
+    assert conv_method(full.kernel_map(1, 1, 3), 16, 16) == "im2col"  # 26 of 27 neighbours
+    assert conv_method(full.kernel_map(1, 1, 1), 16, 16) == "offsets"  # a plain product
+    # a 2.5-D surface: a few neighbours of 27
+    xy = _grid((30, 30))[:, 1:]
+    z = (xy[:, :1] // 7 + xy[:, 1:] // 9) % 3
+    surf = torch.cat([torch.zeros(len(xy), 1, dtype=torch.int64), xy, z], dim=1)
+    kmap = SparseTensor.from_coords(surf, torch.ones(len(surf), 1)).manager.kernel_map(1, 1, 3)
+    assert kmap.num_pairs() < 0.4 * kmap.n_out * 27
+    assert conv_method(kmap, 16, 16) == "offsets"
+    # a 6-D hypercube over sparse correspondences keeps no neighbour matrix
+    six = _sparse_set(10, n=300, size=6, dimension=6)
+    kmap6 = SparseTensor.from_coords(six, torch.ones(len(six), 1)).manager.kernel_map(1, 1, 3)
+    assert not kmap6.has_matrix and conv_method(kmap6, 8, 8) == "offsets"
+    with pytest.raises(ValueError, match="no neighbour matrix"):
+        sparse_conv(torch.ones(len(six), 8), torch.ones(729, 8, 8), kmap6, method="im2col")
+    with pytest.raises(ValueError, match="unknown convolution method"):
+        sparse_conv(torch.ones(len(six), 8), torch.ones(729, 8, 8), kmap6, method="dense")
+
+
+def test_training_steps_are_bit_identical_with_two_threads():
+    from mbesreg.learned.fcgf import batched_input, build_fcgf
+
+    xyz = [_sparse_set(s, n=700, size=8)[:, 1:] for s in (11, 12)]
+    weights = []
+    threads, det = torch.get_num_threads(), torch.are_deterministic_algorithms_enabled()
+    try:
+        torch.set_num_threads(2)
+        torch.use_deterministic_algorithms(True)
+        for _ in range(2):
+            torch.manual_seed(0)
+            model = build_fcgf("tiny")
+            opt = torch.optim.Adam(model.parameters(), lr=0.01)
+            for _ in range(2):
+                f = model(batched_input(xyz, "cpu")).feats
+                loss = (f[:100] * f[100:200]).sum()
+                opt.zero_grad()
+                loss.backward()
+                opt.step()
+            weights.append([p.detach().clone() for p in model.parameters()])
+    finally:
+        torch.set_num_threads(threads)
+        torch.use_deterministic_algorithms(det)
+    assert all(torch.equal(a, b) for a, b in zip(*weights, strict=True))

@@ -15,14 +15,15 @@ Kernel offsets follow MinkowskiEngine (``kernel_region.hpp``):
 
 A kernel map is the *neighbour matrix* of a convolution: row ``o`` of the output set,
 column ``k`` of the kernel holds the input row at ``o + offset_k * s_in`` (``n_in`` where
-there is none). It is found by hashing every coordinate row (in units of the input stride)
-to one int64 key in mixed radix over the coordinate box padded by the kernel's reach, so the
-key of a neighbour is the output's key plus a constant per offset; the keys of all offsets
-are looked up at once, in a dense ``key -> row`` grid when the padded box is small (up to
-:data:`GRID_MAX_CELLS` cells, the usual case in 3-D) and else by ``torch.searchsorted`` in
-the sorted keys of the input set (as in 6-D). Coordinate sets at coarser strides are
-``unique`` of the same keys, in lexicographic row order. Everything runs on the device of
-the coordinates (CPU or CUDA).
+there is none), kept with its (input row, output row) pairs grouped by offset
+(:class:`KernelMap`). It is found by hashing every coordinate row (in units of the input
+stride) to one int64 key in mixed radix over the coordinate box padded by the kernel's
+reach, so the key of a neighbour is the output's key plus a constant per offset; the keys
+of all offsets are looked up at once, in a dense ``key -> row`` grid when the padded box is
+small (up to :data:`GRID_MAX_CELLS` cells, the usual case in 3-D) and else by
+``torch.searchsorted`` in the sorted keys of the input set (as in 6-D). Coordinate sets at
+coarser strides are ``unique`` of the same keys, in lexicographic row order. Everything
+runs on the device of the coordinates (CPU or CUDA).
 """
 
 from __future__ import annotations
@@ -261,7 +262,8 @@ class KernelMap:
     * ``neighbours``: (n_out, K), the input row of output ``o`` at offset ``k``, or ``n_in``
       (a zero row) where there is none; ``adjoint``: (n_in, K), the output row of input
       ``i`` at offset ``k`` or ``n_out`` (each (input, offset) has at most one output); both
-      built on first use, None for a sparse map (see below).
+      built on first use (the map keeps one neighbour matrix), None for a sparse map (see
+      below).
 
     ``identity[k]`` marks an offset that maps every row onto itself (the centre of a
     stride-1 kernel). A map whose pairs fill less than 1/16 of ``n_out x K``, or whose
@@ -285,6 +287,7 @@ class KernelMap:
         self.n_in, self.n_out = int(n_in), int(n_out)
         self.identity = list(identity)
         self._rows = offset_rows
+        self._neighbours: torch.Tensor | None = None
         self._adjoint: torch.Tensor | None = None
         if offset_rows is not None:
             pairs = Pairs.of_offset_rows(offset_rows, self.n_in)
@@ -299,7 +302,7 @@ class KernelMap:
     def build(cls, lookup: _NeighbourLookup, identity: list[bool]) -> KernelMap:
         """The map of a look-up: with its neighbour matrix if small enough, else the pairs."""
         if lookup.n_out * lookup.k_vol <= _DENSE_MAX_ENTRIES:
-            rows = lookup.offset_rows(0, lookup.k_vol)
+            rows = torch.cat(list(lookup.blocks()))
             return cls(lookup.n_in, lookup.n_out, identity, offset_rows=rows)
         parts = [Pairs.of_offset_rows(rows, lookup.n_in) for rows in lookup.blocks()]
         return cls(lookup.n_in, lookup.n_out, identity, pairs=Pairs.concat(parts))
@@ -322,18 +325,20 @@ class KernelMap:
     @property
     def has_matrix(self) -> bool:
         """Whether the map keeps its neighbour matrix (else only the pairs)."""
-        return self._rows is not None
+        return self._rows is not None or self._neighbours is not None
 
     @property
     def neighbours(self) -> torch.Tensor | None:
-        """(n_out, K) input row per (output row, offset), ``n_in`` where none (a transposed
-        view of the (K, n_out) matrix the map keeps)."""
-        return None if self._rows is None else self._rows.T
+        """(n_out, K) input row per (output row, offset), ``n_in`` where none (contiguous;
+        replaces the (K, n_out) matrix the map keeps until then)."""
+        if self._neighbours is None and self._rows is not None:
+            self._neighbours, self._rows = self._rows.T.contiguous(), None
+        return self._neighbours
 
     @property
     def adjoint(self) -> torch.Tensor | None:
         """(n_in, K) output row per (input row, offset), ``n_out`` where none."""
-        if self._adjoint is None and self._rows is not None:
+        if self._adjoint is None and self.has_matrix:
             k_vol, p = len(self), self.pairs
             adj = torch.full(
                 (self.n_in * k_vol,), self.n_out, dtype=torch.int64, device=p.in_rows.device

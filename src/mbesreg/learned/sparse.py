@@ -187,23 +187,24 @@ def _offsets_backward(grad_out, feats, kernel, kmap, transpose, need_feats, need
     src, dst = _pair_rows(kmap, transpose)
     grad_feats = torch.zeros_like(feats) if need_feats else None
     grad_kernel = torch.zeros_like(kernel) if need_kernel else None
-    w = kernel.unbind(0)
+    wt = kernel.transpose(1, 2).unbind(0)
     gw = grad_kernel.unbind(0) if need_kernel else None
     for p0, p1, members in _offset_groups(kmap, kernel.shape[1] + kernel.shape[2]):
         if p0 is None:
             if need_feats:
-                grad_feats.addmm_(grad_out, w[members].T)
+                grad_feats.addmm_(grad_out, wt[members])
             if need_kernel:
                 torch.mm(feats.T, grad_out, out=gw[members])
             continue
         g = grad_out.index_select(0, dst[p0:p1])
-        x = feats.index_select(0, src[p0:p1]) if need_kernel else None
+        xt = feats.index_select(0, src[p0:p1]).T if need_kernel else None
         gx = feats.new_empty((p1 - p0, kernel.shape[1])) if need_feats else None
         for k, a, b in members:
+            ga = g[a:b]
             if need_feats:
-                torch.mm(g[a:b], w[k].T, out=gx[a:b])
+                torch.mm(ga, wt[k], out=gx[a:b])
             if need_kernel:
-                torch.mm(x[a:b].T, g[a:b], out=gw[k])
+                torch.mm(xt[:, a:b], ga, out=gw[k])
         if need_feats:
             grad_feats.index_add_(0, src[p0:p1], gx)
     return grad_feats, grad_kernel
@@ -292,12 +293,13 @@ def conv_method(
     multiplies only the ``P`` pairs but in small products (1.5 units per multiply-add),
     gathers and scatters each pair's rows (24 units per channel, 18 without the input's
     gradient) and pays 500,000 units per non-empty offset. im2col is taken only when
-    clearly cheaper (below ``_IM2COL_MARGIN`` of the per-offset cost): on 2.5-D surfaces (a
-    few neighbours of 27) that is the per-offset form, which sums in the same order as the
-    pre-optimisation code (bit-identical results), except for a first layer on a
-    constant input (5^3 kernel, one input channel); in dense volumes it is im2col. Maps
-    without a neighbour matrix (mostly empty, see
-    :class:`~mbesreg.learned.kernel_map.KernelMap`) and 1x1 kernels always run per offset.
+    clearly cheaper (below ``_IM2COL_MARGIN`` of the per-offset cost). On 2.5-D seafloor
+    surfaces at 1 m (about 6 of 27 neighbours) that is im2col for FCGF's first layer (a
+    5^3 kernel on the constant input, no input gradient) and the per-offset form, which
+    sums in the offset order of the pre-optimisation code, everywhere else; in dense
+    volumes it is im2col for stride-1 kernels. Maps without a neighbour matrix (mostly
+    empty, see :class:`~mbesreg.learned.kernel_map.KernelMap`) and 1x1 kernels always run
+    per offset.
     """
     if not kmap.has_matrix or all(kmap.identity):
         return "offsets"
