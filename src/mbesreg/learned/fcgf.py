@@ -21,8 +21,10 @@ final                 1x1 conv t1 -> 32 with bias          1
 Each level is conv, BN, a ``BasicBlock`` (3^3 conv, BN, ReLU, 3^3 conv, BN, + residual,
 ReLU) and a ReLU; skips are concatenated decoder-first (``cat(decoder, encoder)``) as in the
 authors' code. The output is L2-normalised (``normalize_feature``). The ``full`` profile is
-the authors' (C = 32-64-128-256, TR = 64-64-64-128): **8,753,408 parameters**. The ``tiny``
-profile is a quarter of the width (C = 8-16-32-64, TR = 16-16-16-32) for CPUs and tests.
+the authors' (C = 32-64-128-256, TR = 64-64-64-128): **8,753,408 parameters**. The ``cpu``
+profile is half the width (C = 16-32-64-128, TR = 32-32-32-64, 2,190,992 parameters; the
+model zoo's, trained at 2 m voxels), the ``tiny`` profile a quarter (C = 8-16-32-64,
+TR = 16-16-16-32) for tests and CI.
 
 The same :class:`ResUNet` in 6-D is DGR's inlier classifier (:mod:`mbesreg.learned.dgr`).
 

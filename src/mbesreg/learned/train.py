@@ -46,9 +46,12 @@ clipped). Model selection: validation registration success of weighted Procruste
 broken by the inlier precision. The FCGF features are frozen, so the validation FMR
 (logged) cannot change during DGR training. Without validation pairs the last epoch is kept.
 
-CPU cost (2 shared cores, torch 2.13): see the measurements in the issue report; the
-``tiny`` defaults (48 pairs x 2 epochs, 2000 points per cloud, 8 validation pairs) are sized
-to train in about 1-2 minutes per method, ``full`` is meant for a GPU.
+Profiles: ``tiny`` (48 pairs x 2 epochs, 2000 points per cloud, 8 validation pairs: about a
+minute per method, for tests and CI); ``cpu`` (the recipe that learns on a CPU: FCGF at half
+width and 2 m voxels, positives within 2 m, FCGF's margins 0.1 / 1.4, 40 epochs of 64 pairs
+of 7000 points; DGR with a balanced BCE, lr 0.01, Procrustes weight 0.1, 30 epochs; about
+21 and 14 minutes on one thread); ``full`` (the paper's, for a GPU). Training pairs may be a
+:class:`~.data.SubmapPairs`, drawn afresh every epoch (the trainer calls ``set_epoch``).
 """
 
 from __future__ import annotations
