@@ -57,10 +57,10 @@ class ZooError(ValueError):
 
 def _profile_arch(method: str, profile: str) -> dict:
     from .learned.dgr import DGR_INLIER_PROFILES
-    from .learned.fcgf import FCGF_PROFILES, ResUNet
+    from .learned.fcgf import FCGF_PROFILES
 
-    def arch(kw):
-        return ResUNet(**kw).arch
+    def arch(kw):  # a profile's keyword arguments as a checkpoint stores them (lists)
+        return json.loads(json.dumps(kw))
 
     if method == "fcgf":
         if profile not in FCGF_PROFILES:

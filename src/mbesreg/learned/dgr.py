@@ -76,17 +76,6 @@ DGR_INLIER_PROFILES: dict[str, dict] = {
         "dimension": 6,
         "region": HYPERCUBE,
     },
-    "cpu": {
-        "in_channels": 1,
-        "out_channels": 1,
-        "channels": (8, 16, 32, 64),
-        "tr_channels": (16, 16, 16, 32),
-        "conv1_kernel_size": 3,
-        "bn_momentum": 0.05,
-        "normalize_feature": False,
-        "dimension": 6,
-        "region": HYPERCROSS,
-    },
     "tiny": {
         "in_channels": 1,
         "out_channels": 1,
@@ -99,6 +88,8 @@ DGR_INLIER_PROFILES: dict[str, dict] = {
         "region": HYPERCROSS,
     },
 }
+# the cpu recipe trains the tiny inlier network (longer, on the cpu FCGF's features)
+DGR_INLIER_PROFILES["cpu"] = dict(DGR_INLIER_PROFILES["tiny"])
 
 #: Registration parameters (the fork's values; ``None`` = the profile's default, see below).
 DGR_REGISTRATION_DEFAULTS: dict = {

@@ -75,17 +75,6 @@ FCGF_PROFILES: dict[str, dict] = {
         "dimension": 3,
         "region": HYPERCUBE,
     },
-    "cpu": {
-        "in_channels": 1,
-        "out_channels": 32,
-        "channels": (16, 32, 64, 128),
-        "tr_channels": (32, 32, 32, 64),
-        "conv1_kernel_size": 5,
-        "bn_momentum": 0.05,
-        "normalize_feature": True,
-        "dimension": 3,
-        "region": HYPERCUBE,
-    },
     "tiny": {
         "in_channels": 1,
         "out_channels": 32,
@@ -97,6 +86,12 @@ FCGF_PROFILES: dict[str, dict] = {
         "dimension": 3,
         "region": HYPERCUBE,
     },
+}
+# half the width: the model zoo's CPU profile
+FCGF_PROFILES["cpu"] = {
+    **FCGF_PROFILES["tiny"],
+    "channels": (16, 32, 64, 128),
+    "tr_channels": (32, 32, 32, 64),
 }
 
 

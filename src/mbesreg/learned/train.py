@@ -826,13 +826,7 @@ def train(
     init_model, init_desc = _fcgf_input(fcgf_checkpoint, dev)
     if method == "dgr" and init_model is not None:
         # the inlier network learns on the FCGF's features: at the FCGF's voxel size
-        p["voxel_size_m"] = model_voxel_size(
-            getattr(init_model, "fcgf", init_model)
-            if getattr(init_model, "voxel_size_m", None) is None
-            else init_model,
-            p["voxel_size_m"],
-            method="dgr training",
-        )
+        p["voxel_size_m"] = model_voxel_size(init_model, p["voxel_size_m"], method="dgr training")
     config = {
         "method": method,
         "params": p,
