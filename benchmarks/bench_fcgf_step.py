@@ -43,8 +43,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from baselines.sparse_conv_v0 import batched_input_v0, use_baseline
 
 from mbesreg.learned.data import ground_truth_matches, make_synthetic_pair, voxelize
-from mbesreg.learned.fcgf import batched_input, build_fcgf
-from mbesreg.learned.losses import hardest_contrastive_loss
+from mbesreg.learned.fcgf import batched_input, build_fcgf, hardest_contrastive_loss
 
 SPEEDUP_TARGET = 2.0
 TARGET_PROFILE = "tiny"

@@ -73,8 +73,13 @@ def main(argv=None) -> int:
         voxelize,
     )
     from mbesreg.learned.dgr import build_dgr, correspondence_input, putative_correspondences
-    from mbesreg.learned.fcgf import ResUNet, batched_input, build_fcgf, count_parameters
-    from mbesreg.learned.losses import hardest_contrastive_loss
+    from mbesreg.learned.fcgf import (
+        ResUNet,
+        batched_input,
+        build_fcgf,
+        count_parameters,
+        hardest_contrastive_loss,
+    )
     from mbesreg.learned.train import train
     from mbesreg.methods import fcgf as fcgf_method
     from mbesreg.methods.base import MethodContext

@@ -436,3 +436,32 @@ def test_trajectory_figure(cube_path, tmp_path):
     _assert_written_twice_identically(
         lambda png, pdf: figures.write_trajectory_figure(cube_path, png, pdf, every=5), tmp_path
     )
+
+
+def test_methods_with_identical_features_share_one_tsne(pair_files, monkeypatch):
+    pairs, clouds, preds, _ = pair_files
+    pair = figures.load_example_pair(pairs, clouds, preds, index=0)
+    calls = []
+    real = figures.tsne_of_features
+
+    def counting(*args, **kwargs):
+        calls.append(1)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(figures, "tsne_of_features", counting)
+
+    def other(points):
+        return np.tanh(_simple_features(points) ** 2)
+
+    fns = {"gicp": _simple_features, "fpfh": _simple_features, "gt": other}
+    fig = figures.plot_example_pair(pair, fns, tsne_points=80, seed=3)
+    assert sum("t-SNE" in ax.get_title() for ax in fig.axes) == 3
+    assert len(calls) == 2  # gicp and fpfh share their descriptors, gt's differ
+    offsets = [
+        c.get_offsets().data.copy()
+        for ax in fig.axes
+        if "t-SNE" in ax.get_title()
+        for c in ax.collections[:1]
+    ]
+    np.testing.assert_array_equal(offsets[0], offsets[1])
+    assert not np.array_equal(offsets[0], offsets[2])

@@ -12,12 +12,14 @@ from mbesreg.learned.data import ArrayPairs, make_synthetic_pair
 from mbesreg.learned.dgr import (
     DGR_INLIER_PROFILES,
     build_dgr,
+    inlier_bce_loss,
+    procrustes_loss,
     register_dgr,
     robust_refinement,
     rotation_from_6d,
 )
 from mbesreg.learned.fcgf import ResUNet, count_parameters
-from mbesreg.learned.losses import inlier_bce_loss, procrustes_loss, weighted_procrustes
+from mbesreg.learned.losses import weighted_procrustes
 from mbesreg.learned.ransac import icp_point_to_point
 from mbesreg.learned.sparse import HYPERCROSS
 from mbesreg.learned.train import train

@@ -12,8 +12,8 @@ from mbesreg.learned.fcgf import (
     build_fcgf,
     count_parameters,
     extract_features,
+    hardest_contrastive_loss,
 )
-from mbesreg.learned.losses import hardest_contrastive_loss
 from mbesreg.learned.train import train
 from mbesreg.methods import fcgf as fcgf_method
 from mbesreg.methods.base import MethodContext, MethodResult

@@ -25,6 +25,7 @@ markers, labels per method) come from :mod:`mbesreg.plotstyle`.
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -535,11 +536,28 @@ def _grid_cells(pair: ExamplePair, T: np.ndarray, resolution: float) -> int:
 
 
 def _tsne_panel(
-    ax, pair: ExamplePair, fn: FeatureFn, n_points: int, seed: int, threads: int | None
+    ax,
+    pair: ExamplePair,
+    fn: FeatureFn,
+    n_points: int,
+    seed: int,
+    threads: int | None,
+    cache: dict | None = None,
 ) -> None:
-    f_src = np.asarray(fn(pair.src))
-    f_ref = np.asarray(fn(pair.ref))
-    emb, is_src, idx = tsne_of_features(f_src, f_ref, n_points=n_points, seed=seed, threads=threads)
+    f_src = np.ascontiguousarray(fn(pair.src))
+    f_ref = np.ascontiguousarray(fn(pair.ref))
+    # methods that share a network (fcgf, its 4-DoF variant, DGR's frozen FCGF) give the
+    # same descriptors: embed them once (t-SNE is deterministic for a fixed seed)
+    key = hashlib.sha256(f_src.tobytes() + b"|" + f_ref.tobytes()).hexdigest()
+    key = f"{f_src.shape}{f_src.dtype}{f_ref.shape}:{key}"
+    if cache is not None and key in cache:
+        emb, is_src, idx = cache[key]
+    else:
+        emb, is_src, idx = tsne_of_features(
+            f_src, f_ref, n_points=n_points, seed=seed, threads=threads
+        )
+        if cache is not None:
+            cache[key] = (emb, is_src, idx)
     # colour by 3-D position in the reference frame (source mapped by the ground truth), so
     # corresponding points of the two clouds share a colour
     pos = np.empty((len(idx), 3))
@@ -605,7 +623,8 @@ def plot_example_pair(
     (title: RRE, RTE, success); (2) the per-cell consistency error of that prediction
     (:func:`mbesreg.metrics.consistency_metrics` with ``return_grid=True``; empty cells
     blank, colour bar in m); (3) for methods with features, a joint t-SNE of a fixed random
-    subset of both clouds' descriptors coloured by 3-D position (corresponding points alike).
+    subset of both clouds' descriptors coloured by 3-D position (corresponding points alike;
+    methods with identical descriptors share one embedding).
     """
     feature_fns = {m: f for m, f in (feature_fns or {}).items() if f is not None}
     order = list(methods) if methods is not None else list(pair.predictions)
@@ -615,6 +634,7 @@ def plot_example_pair(
     if not order:
         raise ValueError("no method to plot")
     n_cols = 3 if any(m in feature_fns for m in order) else 2
+    tsne_cache: dict = {}
     with plotstyle.rc_context():
         fig = Figure(figsize=(3.6 * n_cols, 3.2 * len(order) + 0.4), layout="constrained")
         axes = fig.subplots(len(order), n_cols, squeeze=False)
@@ -633,7 +653,7 @@ def plot_example_pair(
             if n_cols == 3:
                 ax_t = axes[k, 2]
                 if m in feature_fns:
-                    _tsne_panel(ax_t, pair, feature_fns[m], tsne_points, seed, threads)
+                    _tsne_panel(ax_t, pair, feature_fns[m], tsne_points, seed, threads, tsne_cache)
                     ax_t.set_title(f"{method_label(m)}: t-SNE of features")
                 else:
                     fig.delaxes(ax_t)

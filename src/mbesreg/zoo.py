@@ -56,29 +56,39 @@ class ZooError(ValueError):
 
 
 def _profile_arch(method: str, profile: str) -> dict:
-    from .learned.dgr import DGR_INLIER_PROFILES
-    from .learned.fcgf import FCGF_PROFILES
+    """The architecture ``profile`` gives ``method``, as a checkpoint records it.
 
-    def arch(kw):  # a profile's keyword arguments as a checkpoint stores them (lists)
-        return json.loads(json.dumps(kw))
+    The method's package answers through ``profile_arch(profile)`` when it has one (FCGF,
+    DGR: from the profile tables, without building a network), else by building the
+    network (``build_<method>(profile).arch``).
+    """
+    from importlib import import_module
 
-    if method == "fcgf":
-        if profile not in FCGF_PROFILES:
-            raise ZooError(f"unknown FCGF profile {profile!r}")
-        return arch(FCGF_PROFILES[profile])
-    if method == "dgr":
-        if profile not in DGR_INLIER_PROFILES:
-            raise ZooError(f"unknown DGR profile {profile!r}")
-        return {"inlier": arch(DGR_INLIER_PROFILES[profile])}
-    raise ZooError(f"unknown learned method {method!r}")
+    from .learned.checkpoint import LEARNED_PACKAGES
+
+    if method not in LEARNED_PACKAGES:
+        raise ZooError(f"unknown learned method {method!r}")
+    package = import_module(f"mbesreg.learned.{method}")
+    try:
+        if hasattr(package, "profile_arch"):
+            arch = package.profile_arch(profile)
+        else:
+            arch = getattr(package, f"build_{method}")(profile).arch
+    except ValueError as e:
+        raise ZooError(f"unknown {method} profile {profile!r}: {e}") from e
+    return json.loads(json.dumps(arch))  # as a checkpoint stores it (lists, not tuples)
 
 
 def check_profile(model, profile: str, path: str | Path) -> None:
-    """Raise :class:`ZooError` naming ``path`` unless ``model`` has ``profile``'s architecture
-    (for DGR: the inlier network's; its FCGF is the one it was trained on)."""
+    """Raise :class:`ZooError` naming ``path`` unless ``model`` has ``profile``'s architecture.
+
+    Only the parts the profile fixes are compared (for DGR the inlier network; its FCGF is
+    the one it was trained on).
+    """
     method = getattr(model, "method", None) or ("dgr" if hasattr(model, "inlier") else "fcgf")
     want = _profile_arch(method, profile)
-    have = model.arch if method == "fcgf" else {"inlier": model.arch["inlier"]}
+    arch = json.loads(json.dumps(model.arch))
+    have = {k: arch.get(k) for k in want}
     if have != want:
         diff = sorted(
             k
@@ -259,7 +269,7 @@ def update_zoo(
 def check_zoo(zoo_dir: str | Path) -> list[str]:
     """Check every model of the index; returns one line per model, raises on a problem."""
     from .learned.data import make_synthetic_pair
-    from .learned.fcgf import extract_features
+    from .methods import MethodContext, get_adapter
 
     zoo_dir = Path(zoo_dir)
     index = read_index(zoo_dir)
@@ -271,11 +281,14 @@ def check_zoo(zoo_dir: str | Path) -> list[str]:
         path = zoo_dir / e["file"]
         model = load_model(path, "cpu", sha256=e["sha256"])
         check_profile(model, e["profile"], path)
-        fcgf = model.fcgf if e["method"] == "dgr" else model
-        _, f = extract_features(fcgf, pair.points_src, model.voxel_size_m or 1.0)
-        if not bool(torch.isfinite(f).all()) or f.shape[1] != 32:
-            raise ZooError(f"{path}: features are not finite (N, 32)")
-        norms = np.linalg.norm(f.numpy(), axis=1)
-        lines.append(f"{name}: sha256 ok, {e['method']} {e['profile']}, {len(norms)} voxels, "
-                     f"unit features (norm {norms.min():.3f}-{norms.max():.3f})")  # fmt: skip
+        f = np.asarray(
+            get_adapter(e["method"]).features(pair.points_src, None, MethodContext(model=model))
+        )
+        if f.ndim != 2 or len(f) != len(pair.points_src) or not np.isfinite(f).all():
+            raise ZooError(f"{path}: features are not finite (N, D) per point")
+        norms = np.linalg.norm(f, axis=1)
+        lines.append(
+            f"{name}: sha256 ok, {e['method']} {e['profile']}, {len(norms)} points, "
+            f"{f.shape[1]}-d features (norm {norms.min():.3f}-{norms.max():.3f})"
+        )
     return lines

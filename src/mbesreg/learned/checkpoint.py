@@ -2,7 +2,7 @@
 
 Our format (``torch.save`` of a dict, written to a temporary name then renamed)::
 
-    {"format": "mbesreg.learned/1", "method": "fcgf" | "dgr", "profile": str,
+    {"format": "mbesreg.learned/1", "method": "fcgf" | "dgr" | ..., "profile": str,
      "arch": {...},                 # rebuilds the modules (see ResUNet.arch, DGRModel.arch)
      "model_state": state_dict,     # for DGR: keys "fcgf.*" and "inlier.*"
      "optimizer": ..., "scheduler": ..., "epoch": int, "config": {...},
@@ -31,6 +31,7 @@ from torch import nn
 
 __all__ = [
     "CHECKPOINT_FORMAT",
+    "LEARNED_PACKAGES",
     "ChecksumError",
     "load_checkpoint",
     "load_model",
@@ -41,6 +42,9 @@ __all__ = [
 ]
 
 CHECKPOINT_FORMAT = "mbesreg.learned/1"
+
+#: Methods whose checkpoints this module rebuilds (each a package under mbesreg.learned).
+LEARNED_PACKAGES = ("fcgf", "dgr")
 
 
 class ChecksumError(ValueError):
@@ -149,23 +153,22 @@ def load_checkpoint(path: str | Path, *, sha256: str | None = None) -> dict:
 
 
 def model_from_payload(payload: dict, *, state_key: str = "model_state") -> nn.Module:
-    """Rebuild our model from a checkpoint dict of our format (weights from ``state_key``)."""
-    from .dgr import DGRModel
-    from .fcgf import ResUNet
+    """Rebuild our model from a checkpoint dict of our format (weights from ``state_key``).
+
+    The method's package (``mbesreg.learned.<method>``) rebuilds the modules from the
+    recorded ``arch`` with its ``model_from_arch(arch, profile)``; weights load strictly.
+    """
+    from importlib import import_module
 
     method = payload["method"]
-    arch = payload["arch"]
-    if method == "fcgf":
-        model = ResUNet(**arch)
-        model.method = "fcgf"
-        model.profile = payload.get("profile", "custom")
-    elif method == "dgr":
-        model = DGRModel(
-            ResUNet(**arch["fcgf"]), ResUNet(**arch["inlier"]), payload.get("profile", "custom")
-        )
-    else:
+    if method not in LEARNED_PACKAGES:
         raise ValueError(f"unknown method {method!r} in checkpoint")
-    model.load_state_dict(payload[state_key], strict=True)
+    package = import_module(f"mbesreg.learned.{method}")
+    model = package.model_from_arch(payload["arch"], profile=payload.get("profile", "custom"))
+    try:
+        model.load_state_dict(payload[state_key], strict=True)
+    except RuntimeError as e:
+        raise ValueError(f"weights do not fit the {method} architecture they record: {e}") from e
     return model
 
 
@@ -188,7 +191,10 @@ def load_model(
 
     payload = load_checkpoint(path, sha256=sha256)
     if payload.get("format") == CHECKPOINT_FORMAT:
-        model = model_from_payload(payload)
+        try:
+            model = model_from_payload(payload)
+        except ValueError as e:
+            raise ValueError(f"{path}: {e}") from e
     elif "state_dict" in payload:
         model = model_from_me_checkpoint(payload)
     else:

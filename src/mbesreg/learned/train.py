@@ -1,4 +1,4 @@
-"""Training FCGF and DGR (the authors' recipes, with CPU-sized ``tiny`` defaults).
+"""The shared training loop of the learned methods (each method's recipe in its package).
 
 :func:`train` writes into ``out_dir``:
 
@@ -24,33 +24,11 @@ with the state, and ``torch.use_deterministic_algorithms`` on, so the same confi
 trains the same weights on the CPU with the same thread count, interrupted or not (on CUDA
 the deterministic mode is warn-only).
 
-Recipes (every paper-versus-code difference is a parameter; ``full`` = paper values):
-
-FCGF (hardest-contrastive): Adam (weight decay 1e-4) with OneCycle, max lr 0.01 (torch's
-defaults otherwise: 30 % warm-up, div factors 25 and 1e4, beta1 cycled 0.85-0.95), stepped
-per iteration (``onecycle_extra_epoch_step`` adds the fork's additional per-epoch step;
-``scheduler="exp"`` with ``exp_gamma`` 0.99 and ``lr`` 0.003 is the repository's stale
-``train.yaml``); batch 4 (paper; the MBES data config says 2: ``tiny`` uses 2); margins 0.4 /
-3.0, positives = ground-truth matches within 1.5 m; up to 1024 positives and 256 hard-negative
-candidates per batch; 100 epochs (paper, fine-tuned from KITTI: pass that checkpoint as
-``fcgf_checkpoint``). Model selection: validation FMR (mutual-NN feature matches with
-inlier ratio > 5 % at 2 m), ties broken by the mean inlier ratio. (Validation finds the
-mutual NNs with :func:`~mbesreg.learned.ransac.mutual_nn_torch`, 3x faster than the metric's
-k-d tree and identical up to ties between equal descriptors.)
-
-DGR: frozen FCGF (``fcgf_checkpoint``, required), Adam lr 1e-3 (weight decay 1e-4),
-exponential decay 0.9 per epoch, batch 8, 20 epochs; loss = inlier BCE + Procrustes loss
-(angle in rad + 1 x translation in m, over items with weight sum > 10; weights below 0.005
-clipped). Model selection: validation registration success of weighted Procrustes (RTE <
-10 m and RRE < 5 deg, weight sum > 10; the fork's ``best_val_metric: succ_rate``), ties
-broken by the inlier precision. The FCGF features are frozen, so the validation FMR
-(logged) cannot change during DGR training. Without validation pairs the last epoch is kept.
-
-Profiles: ``tiny`` (48 pairs x 2 epochs, 2000 points per cloud, 8 validation pairs: about a
-minute per method, for tests and CI); ``cpu`` (the recipe that learns on a CPU: FCGF at half
-width and 2 m voxels, positives within 2 m, FCGF's margins 0.1 / 1.4, 40 epochs of 64 pairs
-of 7000 points; DGR with a balanced BCE, lr 0.01, Procrustes weight 0.1, 30 epochs; about
-21 and 14 minutes on one thread); ``full`` (the paper's, for a GPU). Training pairs may be a
+Recipes: each learned method's package holds its own (``fcgf.recipe``, ``dgr.recipe``,
+...: the ``DEFAULTS`` per profile and a :class:`Trainer` subclass; every paper-versus-code
+difference is a parameter; ``full`` = the paper's values), listed in :data:`RECIPES`.
+Profiles: ``tiny`` (seconds to a minute, for tests and CI), ``cpu`` (the recipe that learns
+on a CPU), ``full`` (the paper's, for a GPU). Training pairs may be a
 :class:`~.data.SubmapPairs`, drawn afresh every epoch (the trainer calls ``set_epoch``).
 """
 
@@ -63,133 +41,64 @@ import math
 import os
 import time
 import uuid
+from collections.abc import Mapping
+from importlib import import_module
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from .checkpoint import (
-    load_checkpoint,
-    load_model,
-    model_voxel_size,
-    save_checkpoint,
-    sha256_file,
-)
-from .data import PairSet, as_pair_set, ground_truth_matches, subsample, voxelize
-from .dgr import DGRModel, build_dgr, correspondence_input
-from .fcgf import ResUNet, batched_input, build_fcgf, extract_features
-from .losses import (
-    hardest_contrastive_loss,
-    inlier_bce_loss,
-    procrustes_loss,
-    rotation_error_rad,
-    translation_error_m,
-    weighted_procrustes,
-)
-from .ransac import feature_nearest_neighbours, mutual_nn_torch
+from .checkpoint import load_checkpoint, load_model, save_checkpoint, sha256_file
+from .data import PairSet, as_pair_set
+from .ransac import mutual_nn_torch
 
-__all__ = ["TRAIN_DEFAULTS", "default_params", "resolve_device", "resolve_params", "train"]
+__all__ = [
+    "RECIPES",
+    "TRAIN_DEFAULTS",
+    "Trainer",
+    "default_params",
+    "inlier_ratio",
+    "nan_low",
+    "point_mutual_nn",
+    "recipe",
+    "resolve_device",
+    "resolve_params",
+    "train",
+]
 
-#: Training parameters per method: ``common`` values, then per-profile values.
-TRAIN_DEFAULTS: dict[str, dict[str, dict]] = {
-    "fcgf": {
-        "common": {
-            "voxel_size_m": 1.0,
-            "pos_radius_m": 1.5,
-            "pos_margin": 0.4,
-            "neg_margin": 3.0,
-            "neg_weight": 1.0,
-            "num_pos_per_batch": 1024,
-            "num_hn_samples_per_batch": 256,
-            "lr": 0.01,
-            "weight_decay": 1e-4,
-            "adam_betas": [0.9, 0.999],
-            "scheduler": "onecycle",
-            "onecycle_pct_start": 0.3,
-            "onecycle_div_factor": 25.0,
-            "onecycle_final_div_factor": 1e4,
-            "onecycle_extra_epoch_step": False,
-            "exp_gamma": 0.99,
-            "bn_momentum": 0.05,
-            "ir_threshold_m": 2.0,
-            "fmr_threshold": 0.05,
-            "deterministic": True,
-        },
-        "tiny": {
-            "epochs": 2,
-            "batch_size": 2,
-            "max_pairs_per_epoch": 48,
-            "max_points": 2000,
-            "max_val_pairs": 8,
-        },
-        "cpu": {
-            "voxel_size_m": 2.0,
-            "pos_radius_m": 2.0,
-            "pos_margin": 0.1,
-            "neg_margin": 1.4,
-            "epochs": 40,
-            "batch_size": 2,
-            "max_pairs_per_epoch": 64,
-            "max_points": None,
-            "max_val_pairs": None,
-        },
-        "full": {
-            "epochs": 100,
-            "batch_size": 4,
-            "max_pairs_per_epoch": None,
-            "max_points": None,
-            "max_val_pairs": None,
-        },
-    },
-    "dgr": {
-        "common": {
-            "voxel_size_m": None,  # None: the FCGF's training voxel size
-            "pos_radius_m": 1.5,
-            "lr": 1e-3,
-            "weight_decay": 1e-4,
-            "adam_betas": [0.9, 0.999],
-            "exp_gamma": 0.9,
-            "clip_weight_thresh": 0.005,
-            "bce_weight": 1.0,
-            "balanced_bce": False,
-            "procrustes_weight": 1.0,
-            "trans_weight": 1.0,
-            "min_weight_sum": 10.0,
-            "success_rte_m": 10.0,
-            "success_rre_deg": 5.0,
-            "ir_threshold_m": 2.0,
-            "fmr_threshold": 0.05,
-            "bn_momentum": 0.05,
-            "deterministic": True,
-        },
-        "cpu": {
-            "pos_radius_m": 2.0,
-            "lr": 0.01,
-            "exp_gamma": 0.95,
-            "balanced_bce": True,
-            "procrustes_weight": 0.1,
-            "epochs": 30,
-            "batch_size": 4,
-            "max_pairs_per_epoch": 64,
-            "max_points": None,
-            "max_val_pairs": None,
-        },
-        "tiny": {
-            "epochs": 2,
-            "batch_size": 4,
-            "max_pairs_per_epoch": 48,
-            "max_points": 2000,
-            "max_val_pairs": 8,
-        },
-        "full": {
-            "epochs": 20,
-            "batch_size": 8,
-            "max_pairs_per_epoch": None,
-            "max_points": None,
-            "max_val_pairs": 30,
-        },
-    },
+#: The training recipe of each learned method: a module with ``DEFAULTS`` (training
+#: parameters: ``common`` values, then per-profile values) and ``TRAINER`` (a
+#: :class:`Trainer` subclass). Imported on first use.
+RECIPES: dict[str, str] = {
+    "fcgf": "mbesreg.learned.fcgf.recipe",
+    "dgr": "mbesreg.learned.dgr.recipe",
 }
+
+
+def recipe(method: str):
+    """The recipe module of ``method`` (see :data:`RECIPES`)."""
+    if method not in RECIPES:
+        raise ValueError(f"unknown learned method {method!r}; use one of {sorted(RECIPES)}")
+    return import_module(RECIPES[method])
+
+
+class _TrainDefaults(Mapping):
+    """Read-only view ``method -> recipe DEFAULTS`` (the recipes' own dicts, imported lazily)."""
+
+    def __getitem__(self, method: str) -> dict:
+        if method not in RECIPES:
+            raise KeyError(method)
+        return recipe(method).DEFAULTS
+
+    def __iter__(self):
+        return iter(RECIPES)
+
+    def __len__(self) -> int:
+        return len(RECIPES)
+
+
+#: ``TRAIN_DEFAULTS[method][profile]``: every recipe's training parameters.
+TRAIN_DEFAULTS: Mapping[str, dict[str, dict]] = _TrainDefaults()
 
 CHECKPOINT_NAME = "checkpoint.pt"
 PARTIAL_NAME = "checkpoint.partial.pt"
@@ -200,10 +109,8 @@ def _on_epoch_saved(epoch: int) -> None:
 
 
 def default_params(method: str, profile: str = "tiny") -> dict:
-    """The default training parameters of ``method`` (``"fcgf"``/``"dgr"``) and ``profile``."""
-    if method not in TRAIN_DEFAULTS:
-        raise ValueError(f"unknown method {method!r}; use 'fcgf' or 'dgr'")
-    table = TRAIN_DEFAULTS[method]
+    """The default training parameters of ``method`` (see :data:`RECIPES`) and ``profile``."""
+    table = recipe(method).DEFAULTS
     if profile not in table or profile == "common":
         names = sorted(k for k in table if k != "common")
         raise ValueError(f"unknown profile {profile!r}; use one of {names}")
@@ -244,7 +151,9 @@ def _describe(pairs: PairSet) -> list[str]:
     return [str(d) for d in pairs.describe()]
 
 
-def _inlier_ratio(points_src, points_ref, T, idx_src, idx_ref, threshold_m) -> float:
+def inlier_ratio(points_src, points_ref, T, idx_src, idx_ref, threshold_m) -> float:
+    """Fraction of matches ``(idx_src, idx_ref)`` within ``threshold_m`` after mapping the
+    source points by ``T`` (the ground-truth ``T_ref_src``); 0 without matches."""
     if len(idx_src) == 0:
         return 0.0
     p = points_src[idx_src] @ T[:3, :3].T + T[:3, 3]
@@ -252,15 +161,24 @@ def _inlier_ratio(points_src, points_ref, T, idx_src, idx_ref, threshold_m) -> f
     return float(np.mean(d < threshold_m))
 
 
-def _point_mutual_nn(vox_src, feats_src, vox_ref, feats_ref):
+def point_mutual_nn(vox_src, feats_src, vox_ref, feats_ref):
     """Mutual NN of per-point features (each point gets its voxel's feature)."""
     fs = feats_src.detach().float().cpu().numpy()[vox_src.inverse]
     fr = feats_ref.detach().float().cpu().numpy()[vox_ref.inverse]
     return mutual_nn_torch(fs, fr)
 
 
-class _Trainer:
-    """Shared epoch loop, checkpointing and logging; subclasses define step and validation."""
+class Trainer:
+    """The shared training loop: epochs, resume, model selection, logging, checkpoints.
+
+    A recipe subclasses it and implements :meth:`build` (``self.model``, ``self.optimizer``,
+    ``self.scheduler``), :meth:`train_step` (one optimiser step on a batch of pairs, setting
+    ``self.stepped``), :meth:`validate` (a dict with at least ``val_fmr`` and ``val_ir``)
+    and :meth:`selection_key` (larger is better); optionally :meth:`end_epoch` and
+    :meth:`prepare_params`. It gets ``self.p`` (the resolved parameters), ``self.device``,
+    ``self.gen`` (a torch generator for sampling) and ``self.np_rng`` (a numpy generator),
+    both seeded from ``seed`` and saved with the state.
+    """
 
     method = ""
 
@@ -281,6 +199,11 @@ class _Trainer:
         self.stepped = False  # whether the optimiser has stepped (schedulers step after it)
 
     # --- to implement -----------------------------------------------------------------
+    @classmethod
+    def prepare_params(cls, params: dict, init_model) -> dict:
+        """Adjust the resolved parameters to the initial model before training (no-op)."""
+        return params
+
     def build(self, init_model) -> None:
         raise NotImplementedError
 
@@ -485,295 +408,19 @@ class _Trainer:
         pass
 
 
-class _FCGFTrainer(_Trainer):
-    method = "fcgf"
-
-    def build(self, init_model) -> None:
-        p = self.p
-        model = build_fcgf(p["profile"], bn_momentum=p["bn_momentum"])
-        if isinstance(init_model, DGRModel):
-            init_model = init_model.fcgf
-        if init_model is not None:
-            if init_model.arch["channels"] != model.arch["channels"] or (
-                init_model.arch["tr_channels"] != model.arch["tr_channels"]
-            ):
-                raise ValueError("fcgf_checkpoint does not match the FCGF profile's architecture")
-            model.load_state_dict(init_model.state_dict())
-        self.model = model.to(self.device)
-        self.optimizer = torch.optim.Adam(
-            self.model.parameters(),
-            lr=p["lr"],
-            betas=tuple(p["adam_betas"]),
-            weight_decay=p["weight_decay"],
-        )
-        if p["scheduler"] == "onecycle":
-            total = p["epochs"] * self.steps_per_epoch()
-            if p["onecycle_extra_epoch_step"]:
-                total += p["epochs"]
-            self.scheduler = torch.optim.lr_scheduler.OneCycleLR(
-                self.optimizer,
-                max_lr=p["lr"],
-                total_steps=total,
-                pct_start=p["onecycle_pct_start"],
-                div_factor=p["onecycle_div_factor"],
-                final_div_factor=p["onecycle_final_div_factor"],
-            )
-        elif p["scheduler"] == "exp":
-            self.scheduler = torch.optim.lr_scheduler.ExponentialLR(self.optimizer, p["exp_gamma"])
-        else:
-            raise ValueError(f"unknown scheduler {p['scheduler']!r}; use 'onecycle' or 'exp'")
-
-    def _sample(self, pair):
-        p = self.p
-        src = subsample(pair.points_src, p["max_points"], self.np_rng)
-        ref = subsample(pair.points_ref, p["max_points"], self.np_rng)
-        vs = voxelize(src, p["voxel_size_m"])
-        vr = voxelize(ref, p["voxel_size_m"])
-        pos = ground_truth_matches(vs.points, vr.points, pair.T_ref_src_gt, p["pos_radius_m"])
-        return vs, vr, pos
-
-    def train_step(self, pairs) -> float | None:
-        p = self.p
-        items = [self._sample(pair) for pair in pairs]
-        off0 = off1 = 0
-        pos_all = []
-        for vs, vr, pos in items:
-            pos_all.append(pos + np.array([off0, off1]))
-            off0 += len(vs)
-            off1 += len(vr)
-        pos_all = torch.from_numpy(np.concatenate(pos_all, axis=0))
-        loss_value = None
-        if len(pos_all):
-            f0 = self.model(batched_input([v.coords for v, _, _ in items], self.device)).feats
-            f1 = self.model(batched_input([v.coords for _, v, _ in items], self.device)).feats
-            loss, _, _ = hardest_contrastive_loss(
-                f0,
-                f1,
-                pos_all,
-                pos_margin=p["pos_margin"],
-                neg_margin=p["neg_margin"],
-                neg_weight=p["neg_weight"],
-                num_pos=p["num_pos_per_batch"],
-                num_hn_samples=p["num_hn_samples_per_batch"],
-                generator=self.gen,
-            )
-            self.optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            self.optimizer.step()
-            self.stepped = True
-            loss_value = float(loss.item())
-            if p["scheduler"] == "onecycle":
-                self.scheduler.step()
-        return loss_value
-
-    def end_epoch(self) -> None:
-        if self.stepped and (self.p["scheduler"] == "exp" or self.p["onecycle_extra_epoch_step"]):
-            self.scheduler.step()
-
-    def validate(self) -> dict:
-        p = self.p
-        irs = []
-        self.model.eval()
-        for i in self.val_indices():
-            pair = self.val_pairs[i]
-            vs, fs = extract_features(self.model, pair.points_src, p["voxel_size_m"])
-            vr, fr = extract_features(self.model, pair.points_ref, p["voxel_size_m"])
-            i_s, i_r = _point_mutual_nn(vs, fs, vr, fr)
-            irs.append(
-                _inlier_ratio(
-                    pair.points_src,
-                    pair.points_ref,
-                    pair.T_ref_src_gt,
-                    i_s,
-                    i_r,
-                    p["ir_threshold_m"],
-                )
-            )
-        irs = np.asarray(irs, dtype=np.float64)
-        return {
-            "val_fmr": float(np.mean(irs > p["fmr_threshold"])) if len(irs) else float("nan"),
-            "val_ir": float(np.mean(irs)) if len(irs) else float("nan"),
-        }
-
-    def selection_key(self, metrics: dict) -> tuple:
-        return (_nan_low(metrics["val_fmr"]), _nan_low(metrics["val_ir"]))
-
-
-def _nan_low(x: float) -> float:
+def nan_low(x: float) -> float:
+    """A metric for model selection: NaN (nothing to validate on) ranks lowest."""
     return -1.0 if x is None or not math.isfinite(x) else float(x)
 
 
-class _DGRTrainer(_Trainer):
-    method = "dgr"
-
-    def build(self, init_model) -> None:
-        p = self.p
-        if init_model is None:
-            raise ValueError("DGR training needs a trained FCGF: pass fcgf_checkpoint")
-        fcgf = init_model.fcgf if isinstance(init_model, DGRModel) else init_model
-        fcgf = copy.deepcopy(fcgf).cpu()
-        model = build_dgr(p["profile"], fcgf)
-        model.inlier = type(model.inlier)(**{**model.inlier.arch, "bn_momentum": p["bn_momentum"]})
-        self.model = model.to(self.device)
-        self.model.freeze_fcgf()
-        self.optimizer = torch.optim.Adam(
-            self.model.inlier.parameters(),
-            lr=p["lr"],
-            betas=tuple(p["adam_betas"]),
-            weight_decay=p["weight_decay"],
-        )
-        self.scheduler = torch.optim.lr_scheduler.ExponentialLR(self.optimizer, p["exp_gamma"])
-        self._val_cache: dict[int, dict] = {}
-
-    def _putative(self, pair, max_points):
-        p = self.p
-        src = subsample(pair.points_src, max_points, self.np_rng)
-        ref = subsample(pair.points_ref, max_points, self.np_rng)
-        vs, fs = extract_features(self.model.fcgf, src, p["voxel_size_m"])
-        vr, fr = extract_features(self.model.fcgf, ref, p["voxel_size_m"])
-        nn_idx = feature_nearest_neighbours(fs, fr).cpu().numpy()
-        x0 = vs.points
-        x1 = vr.points[nn_idx]
-        T = pair.T_ref_src_gt
-        d = np.linalg.norm(x0 @ T[:3, :3].T + T[:3, 3] - x1, axis=1)
-        labels = d < p["pos_radius_m"]
-        return {
-            "vs": vs,
-            "vr": vr,
-            "fs": fs,
-            "fr": fr,
-            "nn": nn_idx,
-            "x0": x0,
-            "x1": x1,
-            "labels": labels,
-            "T": T,
-        }
-
-    def _forward(self, items):
-        x = correspondence_input(
-            [(it["vs"].coords, it["vr"].coords[it["nn"]]) for it in items], self.device
-        )
-        logits = self.model.inlier(x).feats.reshape(-1)
-        weights = torch.sigmoid(logits)
-        thr = self.p["clip_weight_thresh"]
-        if thr > 0:
-            weights = torch.where(weights > thr, weights, torch.zeros_like(weights))
-        Rs, ts, ws = [], [], []
-        start = 0
-        for it in items:
-            n = len(it["x0"])
-            w = weights[start : start + n]
-            start += n
-            R, t, wsum = weighted_procrustes(
-                torch.from_numpy(it["x0"]).float().to(self.device),
-                torch.from_numpy(it["x1"]).float().to(self.device),
-                w,
-            )
-            Rs.append(R)
-            ts.append(t)
-            ws.append(wsum)
-        return logits, torch.stack(Rs), torch.stack(ts), torch.stack(ws)
-
-    def train_step(self, pairs) -> float | None:
-        p = self.p
-        items = [self._putative(pair, p["max_points"]) for pair in pairs]
-        logits, Rs, ts, ws = self._forward(items)
-        T_gt = torch.from_numpy(np.stack([it["T"] for it in items])).float().to(self.device)
-        labels = torch.from_numpy(np.concatenate([it["labels"] for it in items])).to(self.device)
-        proc, _ = procrustes_loss(
-            Rs,
-            ts,
-            T_gt[:, :3, :3],
-            T_gt[:, :3, 3],
-            ws,
-            trans_weight=p["trans_weight"],
-            min_weight_sum=p["min_weight_sum"],
-        )
-        loss = p["bce_weight"] * inlier_bce_loss(logits, labels, balanced=p["balanced_bce"])
-        if proc is not None:
-            loss = loss + p["procrustes_weight"] * proc
-        if not bool(torch.isfinite(loss)):
-            return None
-        self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        grads_ok = all(
-            bool(torch.isfinite(q.grad).all())
-            for q in self.model.inlier.parameters()
-            if q.grad is not None
-        )
-        if grads_ok:
-            self.optimizer.step()
-            self.stepped = True
-        else:
-            self.optimizer.zero_grad(set_to_none=True)
-        return float(loss.item())
-
-    def end_epoch(self) -> None:
-        if self.stepped:
-            self.scheduler.step()
-
-    def _val_item(self, i: int) -> dict:
-        if i not in self._val_cache:
-            pair = self.val_pairs[i]
-            it = self._putative(pair, None)
-            i_s, i_r = _point_mutual_nn(it["vs"], it["fs"], it["vr"], it["fr"])
-            it["ir"] = _inlier_ratio(
-                pair.points_src,
-                pair.points_ref,
-                pair.T_ref_src_gt,
-                i_s,
-                i_r,
-                self.p["ir_threshold_m"],
-            )
-            for k in ("fs", "fr"):
-                it.pop(k)
-            self._val_cache[i] = it
-        return self._val_cache[i]
-
-    @torch.no_grad()
-    def validate(self) -> dict:
-        p = self.p
-        self.model.eval()
-        ok, irs, precisions, base = [], [], [], []
-        for i in self.val_indices():
-            it = self._val_item(i)
-            logits, Rs, ts, ws = self._forward([it])
-            T = torch.from_numpy(it["T"]).float().to(self.device)
-            rre = math.degrees(float(rotation_error_rad(Rs, T[:3, :3].unsqueeze(0))[0]))
-            rte = float(translation_error_m(ts, T[:3, 3].unsqueeze(0))[0])
-            ok.append(
-                rte < p["success_rte_m"]
-                and rre < p["success_rre_deg"]
-                and float(ws[0]) > p["min_weight_sum"]
-            )
-            irs.append(it["ir"])
-            pred = (torch.sigmoid(logits) > 0.5).cpu().numpy()
-            precisions.append(float(it["labels"][pred].mean()) if pred.any() else 0.0)
-            base.append(float(it["labels"].mean()))
-        irs = np.asarray(irs, dtype=np.float64)
-        nan = float("nan")
-        return {
-            "val_fmr": float(np.mean(irs > p["fmr_threshold"])) if len(irs) else nan,
-            "val_ir": float(np.mean(irs)) if len(irs) else nan,
-            "val_succ_rate": float(np.mean(ok)) if ok else nan,
-            "val_inlier_precision": float(np.mean(precisions)) if precisions else nan,
-            "val_putative_inlier_ratio": float(np.mean(base)) if base else nan,
-        }
-
-    def selection_key(self, metrics: dict) -> tuple:
-        return (_nan_low(metrics["val_succ_rate"]), _nan_low(metrics["val_inlier_precision"]))
-
-
-def _fcgf_input(fcgf_checkpoint, device):
-    if fcgf_checkpoint is None:
+def _initial_model(checkpoint):
+    """``(model, description)`` of the initial weights (a path or a module), or Nones."""
+    if checkpoint is None:
         return None, None
-    if isinstance(fcgf_checkpoint, torch.nn.Module):
-        return fcgf_checkpoint, "<in-memory model>"
-    path = Path(fcgf_checkpoint)
-    model = load_model(path, "cpu")
-    if not isinstance(model, ResUNet | DGRModel):
-        raise ValueError(f"{path} holds no FCGF network")
-    return model, f"{path}|sha256:{sha256_file(path)}"
+    if isinstance(checkpoint, torch.nn.Module):
+        return checkpoint, "<in-memory model>"
+    path = Path(checkpoint)
+    return load_model(path, "cpu"), f"{path}|sha256:{sha256_file(path)}"
 
 
 def train(
@@ -785,26 +432,28 @@ def train(
     *,
     device: str | torch.device = "auto",
     seed: int = 0,
+    init_checkpoint=None,
     fcgf_checkpoint=None,
     progress: bool = True,
     threads: int | None = None,
     time_limit_s: float | None = None,
 ) -> dict:
-    """Train FCGF or DGR and write the outputs listed in the module docstring.
+    """Train a learned method and write the outputs listed in the module docstring.
 
     Args:
-        method: ``"fcgf"`` or ``"dgr"``.
+        method: a key of :data:`RECIPES` (``"fcgf"``, ``"dgr"``, ...).
         train_pairs, val_pairs: lists of ``(pairs_parquet_path, clouds_zarr_path)`` tuples
             (every row is used), or in-memory pair sources (:class:`~.data.ArrayPairs`,
-            :class:`~.data.Pair`), see :func:`~.data.as_pair_set`.
+            :class:`~.data.Pair`, :class:`~.data.SubmapPairs`), see :func:`~.data.as_pair_set`.
         out_dir: output folder (created).
         params: training parameters; see :data:`TRAIN_DEFAULTS` (``profile`` picks the
-            ``tiny`` or ``full`` column; CPU knobs: ``epochs``, ``max_pairs_per_epoch``,
-            ``max_points``, ``batch_size``, ``max_val_pairs``).
+            column; CPU knobs: ``epochs``, ``max_pairs_per_epoch``, ``max_points``,
+            ``batch_size``, ``max_val_pairs``).
         device: ``"auto"`` (CUDA when available, else CPU), ``"cpu"``, ``"cuda"``, ...
         seed: fixes initialisation and all sampling.
-        fcgf_checkpoint: DGR: the trained FCGF (checkpoint path or model; required).
-            FCGF: optional initial weights (the paper fine-tuned from KITTI).
+        init_checkpoint: initial weights (checkpoint path or model): fine-tuning for most
+            recipes (the paper fine-tuned FCGF from KITTI); DGR's frozen FCGF (required).
+        fcgf_checkpoint: the same as ``init_checkpoint`` (the name DGR's callers use).
         progress: show a tqdm progress bar.
         threads: ``torch.set_num_threads`` for the run (restored afterwards); ``None`` keeps
             the current setting. Results are bit-identical only for the same thread count.
@@ -815,6 +464,9 @@ def train(
 
     Returns a summary dict (``checkpoint`` path, ``best_epoch``, ``seconds``, ``log``, ...).
     """
+    if init_checkpoint is not None and fcgf_checkpoint is not None:
+        raise ValueError("pass init_checkpoint or fcgf_checkpoint, not both")
+    cls = recipe(method).TRAINER
     p = resolve_params(method, params)
     dev = resolve_device(device)
     train_set = as_pair_set(train_pairs)
@@ -823,23 +475,22 @@ def train(
         raise ValueError("no training pairs")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    init_model, init_desc = _fcgf_input(fcgf_checkpoint, dev)
-    if method == "dgr" and init_model is not None:
-        # the inlier network learns on the FCGF's features: at the FCGF's voxel size
-        p["voxel_size_m"] = model_voxel_size(init_model, p["voxel_size_m"], method="dgr training")
+    init_model, init_desc = _initial_model(
+        init_checkpoint if init_checkpoint is not None else fcgf_checkpoint
+    )
+    p = cls.prepare_params(p, init_model)
     config = {
         "method": method,
         "params": p,
         "seed": int(seed),
         "train_pairs": _describe(train_set),
         "val_pairs": _describe(val_set),
-        "fcgf_checkpoint": init_desc,
+        "init_checkpoint": init_desc,
     }
     from mbesreg import __version__
 
     info = {**config, "device": dev.type, "torch": torch.__version__, "mbesreg": __version__}
     _atomic_write_text(out_dir / "config.json", json.dumps(info, indent=2, sort_keys=True) + "\n")
-    cls = {"fcgf": _FCGFTrainer, "dgr": _DGRTrainer}[method]
     threads_prev = torch.get_num_threads()
     if threads is not None:
         torch.set_num_threads(max(1, int(threads)))

@@ -43,12 +43,12 @@ import numpy as np
 import torch
 from torch import nn
 
-from .checkpoint import model_voxel_size
-from .data import Voxels
-from .fcgf import FCGF_PROFILES, ResUNet, build_fcgf, extract_features, model_device
-from .losses import weighted_procrustes
-from .ransac import feature_nearest_neighbours, icp_point_to_point, ransac_on_correspondences
-from .sparse import HYPERCROSS, HYPERCUBE, SparseTensor
+from ..checkpoint import model_voxel_size
+from ..data import Voxels
+from ..fcgf.network import FCGF_PROFILES, ResUNet, build_fcgf, extract_features, model_device
+from ..losses import weighted_procrustes
+from ..ransac import feature_nearest_neighbours, icp_point_to_point, ransac_on_correspondences
+from ..sparse import HYPERCROSS, HYPERCUBE, SparseTensor
 
 __all__ = [
     "DGR_INLIER_PROFILES",
@@ -57,6 +57,8 @@ __all__ = [
     "Putative",
     "build_dgr",
     "correspondence_input",
+    "model_from_arch",
+    "profile_arch",
     "putative_correspondences",
     "register_dgr",
     "robust_refinement",
@@ -161,6 +163,19 @@ def build_dgr(
         fcgf = build_fcgf(fp)
     inlier = ResUNet(**DGR_INLIER_PROFILES[profile])
     return DGRModel(fcgf, inlier, profile)
+
+
+def profile_arch(profile: str) -> dict:
+    """What ``profile`` fixes of a DGR model's ``arch``: the inlier network (the FCGF is the
+    one it was trained on), without building it."""
+    if profile not in DGR_INLIER_PROFILES:
+        raise ValueError(f"unknown DGR profile {profile!r}; use {sorted(DGR_INLIER_PROFILES)}")
+    return {"inlier": copy.deepcopy(DGR_INLIER_PROFILES[profile])}
+
+
+def model_from_arch(arch: dict, profile: str = "custom") -> DGRModel:
+    """Rebuild a :class:`DGRModel` from its ``arch`` dict (``{"fcgf": ..., "inlier": ...}``)."""
+    return DGRModel(ResUNet(**arch["fcgf"]), ResUNet(**arch["inlier"]), profile)
 
 
 @dataclass

@@ -40,8 +40,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from .data import Voxels, voxelize
-from .sparse import (
+from ..data import Voxels, voxelize
+from ..sparse import (
     HYPERCUBE,
     SparseBatchNorm,
     SparseConv,
@@ -60,6 +60,7 @@ __all__ = [
     "extract_features",
     "model_device",
     "model_from_arch",
+    "profile_arch",
 ]
 
 #: Architecture of each FCGF profile (keyword arguments of :class:`ResUNet`).
@@ -198,9 +199,19 @@ class ResUNet(nn.Module):
         return out
 
 
-def model_from_arch(arch: dict) -> ResUNet:
-    """Rebuild a :class:`ResUNet` from its ``arch`` dict."""
-    return ResUNet(**arch)
+def model_from_arch(arch: dict, profile: str = "custom") -> ResUNet:
+    """Rebuild a :class:`ResUNet` from its ``arch`` dict (``method`` "fcgf", ``profile``)."""
+    model = ResUNet(**arch)
+    model.method = "fcgf"
+    model.profile = profile
+    return model
+
+
+def profile_arch(profile: str) -> dict:
+    """The ``arch`` dict of an FCGF network of ``profile`` (without building it)."""
+    if profile not in FCGF_PROFILES:
+        raise ValueError(f"unknown FCGF profile {profile!r}; use one of {sorted(FCGF_PROFILES)}")
+    return copy.deepcopy(FCGF_PROFILES[profile])
 
 
 def build_fcgf(profile: str = "tiny", **overrides) -> ResUNet:
