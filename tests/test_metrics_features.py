@@ -134,3 +134,36 @@ def test_threshold_constants_and_columns():
     assert cols[:2] == ["ir_d0.0", "ir_d0.5"]
     assert "fmr_d10.0" in cols
     assert cols[-1] == "fmr_tau0.20"
+
+
+def _mutual_nn_reference(f_src, f_ref):
+    """Plain loops: exact squared distances, ties to the lowest index."""
+
+    def nearest(q, data):
+        d = ((data - q) ** 2).sum(axis=1)
+        return int(np.flatnonzero(d == d.min())[0])
+
+    j_of_i = [nearest(q, f_src) for q in f_ref]
+    i_of_j = [nearest(q, f_ref) for q in f_src]
+    keep = [i for i, j in enumerate(j_of_i) if i_of_j[j] == i]
+    return np.array([j_of_i[i] for i in keep]), np.array(keep)
+
+
+def test_mutual_nearest_neighbours_of_repeated_descriptors():
+    # per-point features of a voxel method: every point carries its voxel's descriptor
+    rng = np.random.default_rng(5)
+    classes_src = rng.integers(-4, 5, size=(40, 8)).astype(np.float64)  # small ints: exact
+    classes_ref = classes_src[rng.permutation(40)[:30]] + rng.integers(0, 2, size=(30, 8))
+    f_src = classes_src[rng.integers(0, 40, size=300)]
+    f_ref = classes_ref[rng.integers(0, 30, size=250)]
+    want_src, want_ref = _mutual_nn_reference(f_src, f_ref)
+    got_src, got_ref = mutual_nearest_neighbours(f_src, f_ref)
+    np.testing.assert_array_equal(got_ref, want_ref)
+    np.testing.assert_array_equal(got_src, want_src)
+    assert len(got_ref) > 5
+    # each matched point is the first of its descriptor (the lowest-index tie)
+    for i in got_ref:
+        assert (f_ref[:i] != f_ref[i]).any(axis=1).all()
+    plain_src, plain_ref = mutual_nearest_neighbours(f_src, f_ref, dedupe=False)
+    np.testing.assert_array_equal(plain_ref, want_ref)
+    np.testing.assert_array_equal(plain_src, want_src)

@@ -81,12 +81,21 @@ def _nearest_rows(queries: np.ndarray, data: np.ndarray, chunk: int) -> np.ndarr
     return out
 
 
+def _distinct_rows(f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(rows, first)``: the distinct rows of ``f`` in order of first occurrence and the
+    index of each one's first occurrence."""
+    _, first = np.unique(f, axis=0, return_index=True)
+    first = np.sort(first)
+    return f[first], first
+
+
 def mutual_nearest_neighbours(
     features_src: np.ndarray,
     features_ref: np.ndarray,
     *,
     workers: int = 1,
     chunk: int = 2048,
+    dedupe: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Mutual nearest neighbours in feature space (L2), the methods' correspondences.
 
@@ -97,12 +106,19 @@ def mutual_nearest_neighbours(
     equidistant descriptors go to the lowest index. Low-dimensional inputs (D <= 4) use a
     k-d tree instead.
 
+    Repeated descriptors (a voxel method gives every point of a voxel its voxel's
+    descriptor: ~7000 points share ~1700 descriptors at 2 m) are matched once: among equal
+    descriptors only the lowest-index point can be a nearest neighbour under that tie rule,
+    so the mutual matches of the distinct descriptors, mapped to their first points, are
+    the matches of the full arrays (about 15x less work for FCGF at 2 m).
+
     Args:
         features_src: (N, D) source descriptors (row k describes source point k).
         features_ref: (M, D) reference descriptors.
         workers: threads of the k-d tree path (scipy's ``workers``); the matrix products use
             the BLAS threads.
         chunk: rows per block of the brute-force path (memory: chunk x N float64).
+        dedupe: match repeated descriptors once (same result; ``False`` matches every row).
 
     Returns:
         ``(idx_src, idx_ref)``: int32 index arrays into the two clouds, ordered by ``idx_ref``.
@@ -116,6 +132,15 @@ def mutual_nearest_neighbours(
         return empty, empty
     if not (np.isfinite(f_src).all() and np.isfinite(f_ref).all()):
         raise ValueError("features hold non-finite values")
+    if dedupe:
+        u_src, first_src = _distinct_rows(f_src)
+        u_ref, first_ref = _distinct_rows(f_ref)
+        if len(u_src) < len(f_src) or len(u_ref) < len(f_ref):
+            cs, cr = mutual_nearest_neighbours(
+                u_src, u_ref, workers=workers, chunk=chunk, dedupe=False
+            )
+            # first occurrences are increasing in class order: still ordered by idx_ref
+            return first_src[cs].astype(np.int32), first_ref[cr].astype(np.int32)
     if f_src.shape[1] <= 4:
         _, j_of_i = cKDTree(f_src).query(f_ref, k=1, workers=workers)
         _, i_of_j = cKDTree(f_ref).query(f_src, k=1, workers=workers)
