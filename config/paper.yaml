@@ -47,3 +47,5 @@ methods:
   fpfh_4dof: {adapter: fpfh_4dof}
   fcgf: {adapter: fcgf, train: {profile: full}}
   dgr: {adapter: dgr, features_from: fcgf, train: {profile: full}}
+  predator: {adapter: predator, train: {profile: full}}
+  bathynn: {adapter: bathynn, train: {profile: full}}

@@ -48,3 +48,7 @@ methods:
   # 5,000 safeguard RANSAC iterations instead of 80,000: speed only
   dgr: {adapter: dgr, features_from: fcgf, train: {profile: tiny, epochs: 1},
         params: {safeguard_iterations: 5000}}
+  predator: {adapter: predator, train: {profile: tiny, epochs: 1},
+             params: {ransac_iterations: 5000}}
+  bathynn: {adapter: bathynn, train: {profile: tiny, epochs: 1},
+            params: {ransac_iterations: 5000}}

@@ -112,7 +112,7 @@ def test_pair_splits_include_training_only_for_learned_methods():
         "val": [0.4, 0.6, 0.8, 1.0],
     }
     raw = _raw(TINY)
-    for m in ("fcgf", "dgr"):
+    for m in ("fcgf", "dgr", "predator", "bathynn"):
         del raw["methods"][m]
     assert pair_splits(check_config(validate_schema(raw))) == {"test": [0.2, 0.6, 1.0]}
 

@@ -53,4 +53,5 @@ def test_dag_uses_the_weights_instead_of_training(weights, tmp_path):
     assert re.search(r"rule import_weights:\n.*\n\s+output: results/tiny-sim/models/fcgf/", out)
     trained = re.findall(r"rule train_model:.*?wildcards: survey=tiny-sim, method=(\w+)", out,
                          re.S)  # fmt: skip
-    assert trained == ["dgr"]  # DGR still trains, on the imported FCGF's features
+    # DGR still trains, on the imported FCGF's features (and the other learned methods)
+    assert sorted(trained) == ["bathynn", "dgr", "predator"]

@@ -44,7 +44,7 @@ $defs:
     properties:
       adapter:
         type: string
-        enum: ["null", gt, icp, gicp, gicp_small, fpfh, fpfh_4dof, fcgf, dgr]
+        enum: ["null", gt, icp, gicp, gicp_small, fpfh, fpfh_4dof, fcgf, dgr, predator, bathynn]
         description: adapter module under mbesreg.methods
       params:
         type: object

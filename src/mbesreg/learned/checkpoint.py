@@ -1,4 +1,4 @@
-"""Checkpoints of the learned methods: ours, and user-supplied MinkowskiEngine ones.
+"""Checkpoints of the learned methods: ours, and the authors' formats.
 
 Our format (``torch.save`` of a dict, written to a temporary name then renamed)::
 
@@ -13,8 +13,11 @@ It holds only tensors and plain Python values, so it loads with ``weights_only=T
 MinkowskiEngine FCGF/DGR checkpoints (``state_dict`` [+ ``state_dict_inlier``] and a pickled
 EasyDict ``config``) need full unpickling: :func:`load_model` falls back to it, mapping
 ``easydict.EasyDict`` onto a plain dict subclass so that easydict need not be installed,
-then converts the weights with :mod:`mbesreg.learned.convert`. Unpickling runs code from
-the file: pass ``sha256=`` for user-supplied weights (checked before anything is loaded).
+then converts the weights with :mod:`mbesreg.learned.convert`. The Predator fork's
+``state_dict`` (KPFCNN key names) goes through :mod:`mbesreg.learned.predator.convert`,
+an upstream BathyNN ``.pt`` (``model_state_dict``) through
+:mod:`mbesreg.learned.bathynn.convert`. Unpickling runs code from the file: pass
+``sha256=`` for user-supplied weights (checked before anything is loaded).
 """
 
 from __future__ import annotations
@@ -44,7 +47,7 @@ __all__ = [
 CHECKPOINT_FORMAT = "mbesreg.learned/1"
 
 #: Methods whose checkpoints this module rebuilds (each a package under mbesreg.learned).
-LEARNED_PACKAGES = ("fcgf", "dgr")
+LEARNED_PACKAGES = ("fcgf", "dgr", "predator", "bathynn")
 
 
 class ChecksumError(ValueError):
@@ -175,8 +178,9 @@ def model_from_payload(payload: dict, *, state_key: str = "model_state") -> nn.M
 def load_model(
     path: str | Path, device: str | torch.device = "cpu", *, sha256: str | None = None
 ) -> nn.Module:
-    """Load a model object (FCGF :class:`~mbesreg.learned.fcgf.ResUNet` or
-    :class:`~mbesreg.learned.dgr.DGRModel`) from our checkpoint or a MinkowskiEngine one.
+    """Load a model object (FCGF :class:`~mbesreg.learned.fcgf.ResUNet`,
+    :class:`~mbesreg.learned.dgr.DGRModel`, Predator, BathyNN) from our checkpoint or one
+    of the authors' formats (see the module docstring).
 
     Args:
         path: the weights file.
@@ -195,10 +199,21 @@ def load_model(
             model = model_from_payload(payload)
         except ValueError as e:
             raise ValueError(f"{path}: {e}") from e
+    elif "state_dict" in payload and _is_predator_fork(payload["state_dict"]):
+        from .predator.convert import model_from_fork_checkpoint
+
+        model = model_from_fork_checkpoint(payload)  # OverlapPredator's KPFCNN keys
     elif "state_dict" in payload:
         model = model_from_me_checkpoint(payload)
+    elif "model_state_dict" in payload:
+        from .bathynn.convert import model_from_upstream
+
+        model = model_from_upstream(payload)  # upstream BathyNN .pt (Matcher keys)
     else:
-        raise ValueError(f"{path}: neither an mbesreg nor a MinkowskiEngine FCGF/DGR checkpoint")
+        raise ValueError(
+            f"{path}: not a checkpoint of ours, nor a MinkowskiEngine FCGF/DGR, Predator-fork or "
+            "upstream BathyNN one"
+        )
     if str(device) == "auto":
         device = "cuda" if torch.cuda.is_available() else "cpu"
     model = model.to(torch.device(device))
@@ -207,6 +222,13 @@ def load_model(
     model.weights_path = str(path)
     model.weights_sha256 = sha256 or sha256_file(path)
     return model
+
+
+def _is_predator_fork(state) -> bool:
+    """Whether a ``state_dict`` is the Predator fork's (KPFCNN key names)."""
+    from .predator.convert import is_fork_state_dict
+
+    return isinstance(state, dict) and is_fork_state_dict(state)
 
 
 def model_voxel_size(model: nn.Module, requested: float | None, *, method: str) -> float:

@@ -72,6 +72,8 @@ __all__ = [
 RECIPES: dict[str, str] = {
     "fcgf": "mbesreg.learned.fcgf.recipe",
     "dgr": "mbesreg.learned.dgr.recipe",
+    "predator": "mbesreg.learned.predator.recipe",
+    "bathynn": "mbesreg.learned.bathynn.recipe",
 }
 
 

@@ -54,6 +54,8 @@ ADAPTERS: dict[str, AdapterInfo] = {
     "fpfh_4dof": AdapterInfo("mbesreg.methods.fpfh_4dof", feature_based=True),
     "fcgf": AdapterInfo("mbesreg.methods.fcgf", feature_based=True, learned=True),
     "dgr": AdapterInfo("mbesreg.methods.dgr", feature_based=True, learned=True),
+    "predator": AdapterInfo("mbesreg.methods.predator", feature_based=True, learned=True),
+    "bathynn": AdapterInfo("mbesreg.methods.bathynn", feature_based=True, learned=True),
 }
 
 

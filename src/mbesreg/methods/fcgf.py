@@ -28,6 +28,7 @@ import time
 import numpy as np
 import torch
 
+from mbesreg.methods._feature_ransac import check_ransac_method, register_on_features
 from mbesreg.methods.base import MethodContext, MethodResult, with_defaults
 
 __all__ = ["DEFAULTS", "DEFAULT_PARAMS", "features", "load_model", "register"]
@@ -83,9 +84,9 @@ def register(
     """Register ``points_src`` onto ``points_ref`` ((N, 3) metres, pair frame) with FCGF."""
     from mbesreg.learned.checkpoint import model_voxel_size
     from mbesreg.learned.fcgf import extract_features
-    from mbesreg.learned.ransac import ransac_on_feature_matching, seed_open3d
 
     p = with_defaults("fcgf", DEFAULT_PARAMS, params)
+    check_ransac_method("fcgf", p)
     model = _fcgf_model(context)
     voxel = model_voxel_size(_voxel_owner(context, model), p["voxel_size_m"], method="fcgf")
     seed = context.seed if context is not None else 0
@@ -98,67 +99,21 @@ def register(
         f_src = f_src.float().cpu().numpy()
         f_ref = f_ref.float().cpu().numpy()
         t1 = time.perf_counter()
-        if p["ransac_method"] == "4dof":
-            return _register_4dof(vox_src, vox_ref, f_src, f_ref, p, threads, seed, model, t1 - t0)
-        if p["ransac_method"] != "open3d":
-            raise ValueError(f"unknown fcgf ransac_method {p['ransac_method']!r} (open3d, 4dof)")
-        seed_open3d(seed)
-        res = ransac_on_feature_matching(
-            vox_src.points,
-            vox_ref.points,
-            f_src,
-            f_ref,
-            distance_m=p["ransac_distance_m"],
-            ransac_n=p["ransac_n"],
-            iterations=p["ransac_iterations"],
-            confidence=p["ransac_confidence"],
-            checker_edge_length=p["checker_edge_length"],
-            checker_distance_m=p["checker_distance_m"],
-            mutual_filter=p["mutual_filter"],
+        res = register_on_features(
+            vox_src.points, vox_ref.points, f_src, f_ref, p, threads=threads, seed=seed
         )
-        t2 = time.perf_counter()
     finally:
         torch.set_num_threads(prev_threads)
-    n_corr = len(res.correspondences)
-    return MethodResult(
-        T_ref_src_pred=res.T_ref_src,
-        status="ok" if n_corr > 0 else "no_correspondences",
-        iterations=int(p["ransac_iterations"]) if p["ransac_confidence"] >= 1.0 else None,
-        fitness=res.fitness,
-        inlier_rmse=res.inlier_rmse,
-        # per-point features: the runner derives the mutual-NN correspondences (IR/FMR)
-        # from them outside the timed registration call
-        features_src=f_src[vox_src.inverse],
-        features_ref=f_ref[vox_ref.inverse],
-        diagnostics={
-            "n_voxels_src": len(vox_src),
-            "n_voxels_ref": len(vox_ref),
-            "n_ransac_correspondences": n_corr,
-            "model_profile": getattr(model, "profile", "custom"),
-            "seconds_features": round(t1 - t0, 4),
-            "seconds_ransac": round(t2 - t1, 4),
-        },
-    )
-
-
-def _register_4dof(vox_src, vox_ref, f_src, f_ref, p, threads, seed, model, seconds_features):
-    """FCGF features + the 4-DoF RANSAC of :mod:`mbesreg.methods.fpfh_4dof`."""
-    from mbesreg.methods import fpfh_4dof
-
-    params = dict(fpfh_4dof.DEFAULTS, inlier_distance_m=p["ransac_distance_m"])
-    t0 = time.perf_counter()
-    res = fpfh_4dof.register_features(
-        vox_src.points, vox_ref.points, f_src, f_ref, params, threads=threads, seed=seed
-    )
+    # per-point features: the runner derives the mutual-NN correspondences (IR/FMR) from
+    # them outside the timed registration call
     res.features_src = f_src[vox_src.inverse]
     res.features_ref = f_ref[vox_ref.inverse]
-    res.corr_src = res.corr_ref = None
     res.diagnostics.update(
         {
-            "ransac_method": "4dof",
+            "n_voxels_src": len(vox_src),
+            "n_voxels_ref": len(vox_ref),
             "model_profile": getattr(model, "profile", "custom"),
-            "seconds_features": round(seconds_features, 4),
-            "seconds_ransac": round(time.perf_counter() - t0, 4),
+            "seconds_features": round(t1 - t0, 4),
         }
     )
     return res

@@ -1,0 +1,93 @@
+"""The registration step the learned feature adapters share (fcgf, predator, bathynn).
+
+On given keypoints and their descriptors: Open3D's
+``registration_ransac_based_on_feature_matching`` (the paper's: ``ransac_n`` points per
+hypothesis, ``ransac_iterations`` with ``ransac_confidence`` 1.0 = no early stop, inlier
+distance ``ransac_distance_m``, edge-length and distance checkers, optional mutual filter),
+seeded by ``seed``; or, with ``ransac_method: 4dof``, the yaw + translation RANSAC of
+:mod:`mbesreg.methods.fpfh_4dof` on the same descriptors (inlier distance
+``ransac_distance_m``, its other settings fpfh_4dof's defaults).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from mbesreg.methods.base import MethodResult
+
+__all__ = ["RANSAC_METHODS", "check_ransac_method", "register_on_features"]
+
+RANSAC_METHODS = ("open3d", "4dof")
+
+
+def check_ransac_method(method: str, p: dict) -> None:
+    """``ValueError`` naming ``method`` unless ``p["ransac_method"]`` is a known one."""
+    if p["ransac_method"] not in RANSAC_METHODS:
+        raise ValueError(
+            f"unknown {method} ransac_method {p['ransac_method']!r} ({', '.join(RANSAC_METHODS)})"
+        )
+
+
+def register_on_features(
+    points_src: np.ndarray,
+    points_ref: np.ndarray,
+    feats_src: np.ndarray,
+    feats_ref: np.ndarray,
+    p: dict,
+    *,
+    threads: int,
+    seed: int,
+) -> MethodResult:
+    """``T_ref_src`` from keypoints ``points_*`` ((K, 3) m) and their descriptors.
+
+    Status ``"ok"``, or ``"no_correspondences"`` when Open3D's RANSAC returned none (it then
+    returns identity). Diagnostics: ``ransac_method``, ``seconds_ransac`` and, for Open3D,
+    ``n_ransac_correspondences``. The result carries no correspondences: the caller adds
+    its per-point descriptors (``features_src`` / ``features_ref``) for IR/FMR.
+    """
+    t0 = time.perf_counter()
+    if p["ransac_method"] == "4dof":
+        from mbesreg.methods import fpfh_4dof
+
+        params = dict(fpfh_4dof.DEFAULTS, inlier_distance_m=p["ransac_distance_m"])
+        res = fpfh_4dof.register_features(
+            points_src, points_ref, feats_src, feats_ref, params, threads=threads, seed=seed
+        )
+        res.corr_src = res.corr_ref = None
+        res.diagnostics.update(
+            {"ransac_method": "4dof", "seconds_ransac": round(time.perf_counter() - t0, 4)}
+        )
+        return res
+    if p["ransac_method"] != "open3d":
+        raise ValueError(f"unknown ransac_method {p['ransac_method']!r}")
+    from mbesreg.learned.ransac import ransac_on_feature_matching, seed_open3d
+
+    seed_open3d(seed)
+    res = ransac_on_feature_matching(
+        points_src,
+        points_ref,
+        feats_src,
+        feats_ref,
+        distance_m=p["ransac_distance_m"],
+        ransac_n=p["ransac_n"],
+        iterations=p["ransac_iterations"],
+        confidence=p["ransac_confidence"],
+        checker_edge_length=p["checker_edge_length"],
+        checker_distance_m=p["checker_distance_m"],
+        mutual_filter=p["mutual_filter"],
+    )
+    n_corr = len(res.correspondences)
+    return MethodResult(
+        T_ref_src_pred=res.T_ref_src,
+        status="ok" if n_corr > 0 else "no_correspondences",
+        iterations=int(p["ransac_iterations"]) if p["ransac_confidence"] >= 1.0 else None,
+        fitness=res.fitness,
+        inlier_rmse=res.inlier_rmse,
+        diagnostics={
+            "ransac_method": "open3d",
+            "n_ransac_correspondences": n_corr,
+            "seconds_ransac": round(time.perf_counter() - t0, 4),
+        },
+    )
