@@ -45,7 +45,12 @@ FIGURE = ROOT / "docs" / "figures" / "learning_curves.png"
 LEVELS = ("0.2", "0.4", "0.6", "0.8", "1.0")
 TRAIN_LEVELS = (0.4, 0.6, 0.8, 1.0)
 #: The recipes: the ``cpu`` profiles, trained for the epochs the profile gives.
-RECIPES = ("fcgf-cpu:fcgf:{}", "dgr-cpu:dgr:{}")
+RECIPES = (
+    "fcgf-cpu:fcgf:{}",
+    "dgr-cpu:dgr:{}",
+    "predator-cpu:predator:{}",
+    "bathynn-cpu:bathynn:{}",
+)
 
 
 def parse_variant(text: str) -> dict:
@@ -150,6 +155,8 @@ GENERALISATION_METHODS = {
     "fcgf": ("fcgf", {}, "fcgf-cpu.pt"),
     "fcgf_4dof": ("fcgf", {"ransac_method": "4dof"}, "fcgf-cpu.pt"),
     "dgr": ("dgr", {}, "dgr-cpu.pt"),
+    "predator": ("predator", {}, "predator-cpu.pt"),
+    "bathynn": ("bathynn", {}, "bathynn-cpu.pt"),
     "fpfh": ("fpfh", {}, None),
     "fpfh_4dof": ("fpfh_4dof", {}, None),
     "gicp_small": ("gicp_small", {}, None),
@@ -233,9 +240,10 @@ def read_log(path: Path) -> list[dict]:
 
 
 def plot(curves: dict[str, list[dict]], fpfh_ir: float) -> None:
-    """``learning_curves.png``: a column per method, against the training time: FCGF's val
-    IR (log; FPFH's as a line) above and its val FMR below; DGR's val inlier precision and
-    the putative (k = 1) inlier ratio above, its val registration success below."""
+    """``learning_curves.png``: a column per method, against the training time: the val IR
+    of its feature matches (log; FPFH's as a line) above and the val FMR below; for DGR its
+    val inlier precision and the putative (k = 1) inlier ratio above, its val registration
+    success below."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -262,7 +270,7 @@ def plot(curves: dict[str, list[dict]], fpfh_ir: float) -> None:
             if "val_succ_rate" in rows[0]:
                 bottom.plot(t, [100 * r["val_succ_rate"] for r in rows], ls=":", marker="^",
                             ms=3, color=line.get_color(), label=f"{name} success")  # fmt: skip
-        if m == "fcgf":
+        if m != "dgr":
             top.axhline(100 * fpfh_ir, color="k", lw=1, ls="--", label="FPFH")
             top.set_ylabel("val inlier ratio at 2 m (%)")
         else:
@@ -291,7 +299,7 @@ def summarize(scores: dict[str, pd.DataFrame]) -> pd.DataFrame:
 
 
 #: The default config's learned methods (the zoo's models) in the default run's metrics.
-ZOO_METHODS = ("fcgf", "fcgf_4dof", "dgr")
+ZOO_METHODS = ("fcgf", "fcgf_4dof", "dgr", "predator", "bathynn")
 
 
 def reference_scores(methods=("fpfh", "gicp")) -> pd.DataFrame:
@@ -336,7 +344,7 @@ def targets(table: pd.DataFrame, ref: pd.DataFrame) -> list[dict]:
 
 
 def _run_variants(variants: list[dict], time_limit_s: float | None, parallel: int) -> None:
-    """Each variant in its own interpreter (one thread each); FCGFs before DGRs."""
+    """Each variant in its own interpreter (one thread each); DGRs last."""
 
     def one(v):
         cmd = [sys.executable, __file__, "--train-one", json.dumps(v)]
@@ -349,8 +357,9 @@ def _run_variants(variants: list[dict], time_limit_s: float | None, parallel: in
             raise RuntimeError(f"variant {v['name']} failed:\n{p.stderr[-2000:]}")
         print(f"trained {v['name']} in {time.perf_counter() - t0:.0f} s", flush=True)
 
-    for stage in ("fcgf", "dgr"):
-        batch = [v for v in variants if v["method"] == stage]
+    # DGR learns on a trained FCGF's features: the others first
+    for stage in (False, True):
+        batch = [v for v in variants if (v["method"] == "dgr") == stage]
         with ThreadPoolExecutor(max_workers=parallel) as ex:
             list(ex.map(one, batch))
 

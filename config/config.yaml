@@ -161,3 +161,31 @@ methods:
     weights: models/dgr-cpu.pt
     weights_sha256: 62a8dc56620847fdf78f8cfa178679193853f30073e0e6f6c0ad7708875df284
     profile: cpu
+  # Predator: KPConv features + overlap x saliency sampling of 5000 points + Open3D RANSAC
+  # (n = 4, 50k iterations, the fork's); predator_4dof: the same descriptors + fpfh_4dof's
+  # RANSAC. BathyNN: PointNet++ features, detector keypoints scoring above 0.7 + Open3D
+  # RANSAC (n = 3, the fork's); bathynn_4dof: the top 30 % of the candidates by score
+  # (keypoint_threshold null: upstream's rule; this model's scores rarely reach 0.7) +
+  # fpfh_4dof's RANSAC.
+  predator:
+    adapter: predator
+    weights: models/predator-cpu.pt
+    weights_sha256: 57c60131d350779d82ca0596e7d61e2c25651b5fc8c69d2df413edf41cbfe51e
+    profile: cpu
+  predator_4dof:
+    adapter: predator
+    params: {ransac_method: 4dof}
+    weights: models/predator-cpu.pt
+    weights_sha256: 57c60131d350779d82ca0596e7d61e2c25651b5fc8c69d2df413edf41cbfe51e
+    profile: cpu
+  bathynn:
+    adapter: bathynn
+    weights: models/bathynn-cpu.pt
+    weights_sha256: 53dd71fc8003907ee70ad197c6943e7763a9785fa228efdee21fbd4332f0505c
+    profile: cpu
+  bathynn_4dof:
+    adapter: bathynn
+    params: {keypoint_threshold: null, ransac_method: 4dof}
+    weights: models/bathynn-cpu.pt
+    weights_sha256: 53dd71fc8003907ee70ad197c6943e7763a9785fa228efdee21fbd4332f0505c
+    profile: cpu

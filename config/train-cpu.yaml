@@ -132,3 +132,5 @@ figures:
 methods:
   fcgf: {adapter: fcgf, train: {profile: cpu}}
   dgr: {adapter: dgr, features_from: fcgf, train: {profile: cpu}}
+  predator: {adapter: predator, train: {profile: cpu}}
+  bathynn: {adapter: bathynn, train: {profile: cpu}}

@@ -14,8 +14,8 @@ from support import ROOT
 from mbesreg.cli import main as cli
 from mbesreg.learned.checkpoint import ChecksumError, load_model, sha256_file
 from mbesreg.learned.data import ArrayPairs, make_synthetic_pair
-from mbesreg.learned.fcgf import extract_features
 from mbesreg.learned.train import train
+from mbesreg.methods import MethodContext, get_adapter
 from mbesreg.pipeline import import_weights
 from mbesreg.zoo import ZooError, check_profile, check_zoo, read_index, update_zoo
 
@@ -40,15 +40,17 @@ def test_shipped_models_match_their_index_and_load_into_the_cpu_profiles():
         assert prov["zoo_sha256"] == e["sha256"] and prov["seed"] == 0
         assert prov["train_log"] and prov["commit"]
         assert "train-cpu/submaps" in prov["train_pairs"][0]  # the training survey's train split
-        pair = make_synthetic_pair(1, n_points=4000)
-        fcgf = model.fcgf if e["method"] == "dgr" else model
-        _, f = extract_features(fcgf, pair.points_src, model.voxel_size_m)
-        assert torch.isfinite(f).all() and f.shape[1] == 32
-        assert np.allclose(torch.linalg.vector_norm(f, dim=1).numpy(), 1.0, atol=1e-4)
+        pair = make_synthetic_pair(1, n_points=7000)
+        f = np.asarray(
+            get_adapter(e["method"]).features(pair.points_src, None, MethodContext(model=model))
+        )
+        assert np.isfinite(f).all() and f.shape == (7000, 32)
+        assert np.allclose(np.linalg.norm(f, axis=1), 1.0, atol=1e-4)
     assert total <= 30 * 2**20
     assert len(check_zoo(ZOO)) == len(index)
     cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
-    for m in ("fcgf", "dgr"):  # the default benchmark uses the zoo
+    assert {e["method"] for e in index.values()} == {"fcgf", "dgr", "predator", "bathynn"}
+    for m in ("fcgf", "dgr", "predator", "bathynn"):  # the default benchmark uses the zoo
         spec = cfg["methods"][m]
         e = index[f"{m}-cpu"]
         assert spec["weights"] == f"models/{e['file']}"

@@ -208,9 +208,10 @@ def _table(index: dict[str, dict]) -> str:
             for d in e["train_pairs"] or []
         )
         minutes = "-" if e["train_time_s"] is None else f"{e['train_time_s'] / 60:.1f} min"
+        voxel = "-" if e["voxel_size_m"] is None else f"{e['voxel_size_m']} m"
         lines.append(
             f"| `{e['file']}` | {e['method']} | {e['profile']} | {e['parameters']:,} | "
-            f"{e['voxel_size_m']} m | {data} ({e['epochs']} epochs, best {e['best_epoch']}) | "
+            f"{voxel} | {data} ({e['epochs']} epochs, best {e['best_epoch']}) | "
             f"{minutes} | {_pct(e['val_ir'])} | {_pct(e['val_fmr'])} | "
             f"{_pct(e['val_succ_rate'])} | `{e['sha256'][:16]}…` |"
         )
@@ -275,7 +276,7 @@ def check_zoo(zoo_dir: str | Path) -> list[str]:
     index = read_index(zoo_dir)
     if not index:
         raise ZooError(f"{zoo_dir}: no {INDEX_NAME}")
-    pair = make_synthetic_pair(0, n_points=3000)
+    pair = make_synthetic_pair(0, n_points=7000)  # a benchmark cloud (BathyNN needs 5110)
     lines = []
     for name, e in sorted(index.items()):
         path = zoo_dir / e["file"]
