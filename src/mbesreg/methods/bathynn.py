@@ -27,9 +27,9 @@ from __future__ import annotations
 import time
 
 import numpy as np
-import torch
 
 from mbesreg.methods._feature_ransac import check_ransac_method, register_on_features
+from mbesreg.methods._torch import torch_threads
 from mbesreg.methods.base import MethodContext, MethodResult, with_defaults
 
 __all__ = ["DEFAULTS", "DEFAULT_PARAMS", "features", "load_model", "register"]
@@ -87,15 +87,11 @@ def register(
     points_src = np.asarray(points_src, dtype=np.float64)
     points_ref = np.asarray(points_ref, dtype=np.float64)
     kw = {"keypoint_threshold": None, "max_points": p["max_points"]}
-    prev_threads = torch.get_num_threads()
-    torch.set_num_threads(max(1, int(threads)))
-    try:
+    with torch_threads(threads):
         t0 = time.perf_counter()
         out_src = extract(model, points_src, seed=seed, **kw)
         out_ref = extract(model, points_ref, seed=seed + 1, **kw)
         t1 = time.perf_counter()
-    finally:
-        torch.set_num_threads(prev_threads)
     thr = p["keypoint_threshold"]
     if thr is None:  # upstream MatcherTest without keypoint_thresh
         q = float(p["keypoint_quantile"])

@@ -25,9 +25,9 @@ from __future__ import annotations
 import time
 
 import numpy as np
-import torch
 
 from mbesreg.learned.dgr import DGR_REGISTRATION_DEFAULTS
+from mbesreg.methods._torch import torch_threads
 from mbesreg.methods.base import MethodContext, MethodResult, with_defaults
 
 __all__ = ["DEFAULTS", "DEFAULT_PARAMS", "features", "load_model", "register"]
@@ -55,9 +55,7 @@ def register(
     model = context.model if context is not None else None
     if not isinstance(model, DGRModel):
         raise TypeError("dgr needs context.model = a loaded DGR model (mbesreg.learned.load_model)")
-    prev_threads = torch.get_num_threads()
-    torch.set_num_threads(max(1, int(threads)))
-    try:
+    with torch_threads(threads):
         t0 = time.perf_counter()
         seed_open3d(context.seed)
         voxel = model_voxel_size(model, p["voxel_size_m"], method="dgr")
@@ -67,8 +65,6 @@ def register(
         t2 = time.perf_counter()
         f_src = put.feats_src.float().cpu().numpy()[put.vox_src.inverse]
         f_ref = put.feats_ref.float().cpu().numpy()[put.vox_ref.inverse]
-    finally:
-        torch.set_num_threads(prev_threads)
     if out["status"] == "ok":
         iterations = out.get("refine", {}).get("iterations")
     else:

@@ -26,9 +26,9 @@ from __future__ import annotations
 import time
 
 import numpy as np
-import torch
 
 from mbesreg.methods._feature_ransac import check_ransac_method, register_on_features
+from mbesreg.methods._torch import torch_threads
 from mbesreg.methods.base import MethodContext, MethodResult, with_defaults
 
 __all__ = ["DEFAULTS", "DEFAULT_PARAMS", "features", "load_model", "register"]
@@ -90,9 +90,7 @@ def register(
     model = _fcgf_model(context)
     voxel = model_voxel_size(_voxel_owner(context, model), p["voxel_size_m"], method="fcgf")
     seed = context.seed if context is not None else 0
-    prev_threads = torch.get_num_threads()
-    torch.set_num_threads(max(1, int(threads)))
-    try:
+    with torch_threads(threads):
         t0 = time.perf_counter()
         vox_src, f_src = extract_features(model, points_src, voxel)
         vox_ref, f_ref = extract_features(model, points_ref, voxel)
@@ -102,8 +100,6 @@ def register(
         res = register_on_features(
             vox_src.points, vox_ref.points, f_src, f_ref, p, threads=threads, seed=seed
         )
-    finally:
-        torch.set_num_threads(prev_threads)
     # per-point features: the runner derives the mutual-NN correspondences (IR/FMR) from
     # them outside the timed registration call
     res.features_src = f_src[vox_src.inverse]

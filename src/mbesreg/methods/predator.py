@@ -31,9 +31,9 @@ from __future__ import annotations
 import time
 
 import numpy as np
-import torch
 
 from mbesreg.methods._feature_ransac import check_ransac_method, register_on_features
+from mbesreg.methods._torch import torch_threads
 from mbesreg.methods.base import MethodContext, MethodResult, with_defaults
 
 __all__ = ["DEFAULTS", "features", "load_model", "register"]
@@ -74,7 +74,6 @@ def _check_points(name: str, points) -> np.ndarray:
     return p
 
 
-@torch.no_grad()
 def infer(model, points_src: np.ndarray, points_ref: np.ndarray):
     """Descriptors (N_src + N_ref, D), overlap and saliency scores of one pair (numpy).
 
@@ -90,11 +89,14 @@ def infer(model, points_src: np.ndarray, points_ref: np.ndarray):
                 f" points, {n} cells of {grid:g} m at the coarsest layer; the GNN needs at "
                 f"least {need} (too few points)"
             )
+    import torch
+
     device = next(model.parameters()).device
     was_training = model.training
     model.eval()
     try:
-        feats, overlap, saliency = model(batch.to(device))
+        with torch.no_grad():
+            feats, overlap, saliency = model(batch.to(device))
     finally:
         model.train(was_training)
     return (
@@ -136,14 +138,10 @@ def register(
     src = _check_points("points_src", points_src)
     ref = _check_points("points_ref", points_ref)
     seed = context.seed if context is not None else 0
-    prev_threads = torch.get_num_threads()
-    torch.set_num_threads(max(1, int(threads)))
-    try:
+    with torch_threads(threads):
         t0 = time.perf_counter()
         feats, overlap, saliency = infer(model, src, ref)
         t1 = time.perf_counter()
-    finally:
-        torch.set_num_threads(prev_threads)
     n = len(src)
     f_src, f_ref = feats[:n], feats[n:]
     scores = overlap * saliency
