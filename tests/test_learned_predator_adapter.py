@@ -147,7 +147,7 @@ def test_wrong_checkpoints_raise(trained, tmp_path):
     with pytest.raises(ValueError, match="predator architecture"):
         adapter.load_model(path, device="cpu")
     torch.save({"something": 1}, tmp_path / "other.pt")
-    with pytest.raises(ValueError, match="other.pt: not a checkpoint of ours"):
+    with pytest.raises(ValueError, match=r"other\.pt: not a checkpoint of ours"):
         adapter.load_model(tmp_path / "other.pt", device="cpu")
 
 

@@ -65,8 +65,9 @@ class MethodStyle:
 #: The two baselines of the benchmark, by method name.
 BASELINES: tuple[str, ...] = ("gt", "null")
 
-#: Fixed styles of the methods the benchmark ships (adapter names) and of the paper's learned
-#: methods, keyed by method name. gt and null are neutral: black dashed, grey dotted.
+#: Fixed styles of the methods the benchmark ships (adapter names), of the paper's learned
+#: methods and of the default config's 4-DoF variants of them, keyed by method name. gt and
+#: null are neutral: black dashed, grey dotted.
 KNOWN_STYLES: dict[str, MethodStyle] = {
     "gt": MethodStyle("black", None, "--", "GT", zorder=2.0),
     "null": MethodStyle("#7f7f7f", None, ":", "Null (identity)", zorder=2.0),
@@ -79,6 +80,10 @@ KNOWN_STYLES: dict[str, MethodStyle] = {
     "dgr": MethodStyle("#d62728", "P", "-", "DGR"),
     "predator": MethodStyle("#9467bd", "X", "-", "Predator"),
     "bathynn": MethodStyle("#e377c2", "*", "-", "BathyNN"),
+    # the default config's 4-DoF variants of the learned methods: their colour, dashed
+    "fcgf_4dof": MethodStyle("#2ca02c", "D", "--", "FCGF (4-DoF)"),
+    "predator_4dof": MethodStyle("#9467bd", "X", "--", "Predator (4-DoF)"),
+    "bathynn_4dof": MethodStyle("#e377c2", "*", "--", "BathyNN (4-DoF)"),
 }
 
 #: Colours handed, in order, to method names without a fixed style.
