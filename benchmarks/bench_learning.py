@@ -299,7 +299,17 @@ def summarize(scores: dict[str, pd.DataFrame]) -> pd.DataFrame:
 
 
 #: The default config's learned methods (the zoo's models) in the default run's metrics.
-ZOO_METHODS = ("fcgf", "fcgf_4dof", "dgr", "predator", "bathynn")
+ZOO_METHODS = (
+    "fcgf",
+    "fcgf_4dof",
+    "dgr",
+    "predator",
+    "predator_4dof",
+    "bathynn",
+    "bathynn_4dof",
+)
+#: The default config's classical methods (the moonshot's references).
+CLASSICAL_METHODS = ("icp_p2p", "icp_p2plane", "gicp", "gicp_small", "fpfh", "fpfh_4dof")
 
 
 def reference_scores(methods=("fpfh", "gicp")) -> pd.DataFrame:
@@ -314,8 +324,9 @@ def reference_scores(methods=("fpfh", "gicp")) -> pd.DataFrame:
     return summarize(frames)
 
 
-def targets(table: pd.DataFrame, ref: pd.DataFrame) -> list[dict]:
-    """The issue's targets, measured on the default test pairs."""
+def targets(table: pd.DataFrame, ref: pd.DataFrame, classical: pd.DataFrame | None = None):
+    """The issue's targets, measured on the default test pairs (``classical``: every
+    classical method's scores, for the moonshot line; none: no such line)."""
     out = []
 
     if ref.empty:
@@ -340,7 +351,40 @@ def targets(table: pd.DataFrame, ref: pd.DataFrame) -> list[dict]:
         out.append({"target": f"best learned recall at {int(eo * 100)} % vs GICP", "value": best,
                     "unit": "%", "goal": f">= GICP's {g:.1f} %", "ok": best >= g,
                     "detail": "recall over all test pairs of the level"})  # fmt: skip
+    if classical is not None and not classical.empty:
+        out.append(moonshot(table, classical))
     return out
+
+
+def moonshot(table: pd.DataFrame, classical: pd.DataFrame) -> dict:
+    """A learned method whose recall is above every classical method's at every level
+    (level counts where the best classical method already recalls 100 %): the learned
+    method with the largest smallest margin, and that margin (points)."""
+    levels = sorted(classical["effective_overlap"].unique())
+    best = classical.groupby("effective_overlap")["recall_pct"].max()
+    margins = {}
+    for m, g in table.groupby("method"):
+        r = g.set_index("effective_overlap")["recall_pct"]
+        margins[m] = [
+            (float(r.get(eo, float("nan"))) - float(best[eo]), float(best[eo])) for eo in levels
+        ]
+
+    def ok(ms):
+        return all(d > 0 or (d == 0 and b >= 100.0) for d, b in ms)
+
+    name = max(margins, key=lambda m: (ok(margins[m]), min(d for d, _ in margins[m])))
+    ms = margins[name]
+    detail = ", ".join(
+        f"{int(eo * 100)} %: {d:+.1f}" for eo, (d, _) in zip(levels, ms, strict=True)
+    )
+    return {
+        "target": "moonshot: a learned method above every classical one at every level",
+        "value": min(d for d, _ in ms),
+        "unit": "points",
+        "goal": "> 0 (or level at 100 %)",
+        "ok": ok(ms),
+        "detail": f"{name} minus the best classical recall: {detail}",
+    }
 
 
 def _run_variants(variants: list[dict], time_limit_s: float | None, parallel: int) -> None:
@@ -390,7 +434,8 @@ def main(argv=None) -> int:
         table = reference_scores(ZOO_METHODS)
         if table.empty:
             raise SystemExit(f"no learned-method metrics in {TEST}/metrics: run `make benchmark`")
-        return print_targets(targets(table, reference_scores()))
+        classical = reference_scores(CLASSICAL_METHODS)
+        return print_targets(targets(table, reference_scores(), classical))
     if args.generalisation:
         table = generalisation(ROOT / "models")
         for label, g in table.groupby("survey", sort=False):

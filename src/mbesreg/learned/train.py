@@ -219,6 +219,29 @@ class Trainer:
         raise NotImplementedError
 
     # --- shared -------------------------------------------------------------------------
+    def pair_inlier_ratio(self, pair, idx_src, idx_ref) -> float:
+        """IR of feature matches ``(idx_src, idx_ref)`` (indices into the pair's clouds) at
+        ``ir_threshold_m`` under the pair's ground truth."""
+        return inlier_ratio(
+            pair.points_src,
+            pair.points_ref,
+            pair.T_ref_src_gt,
+            idx_src,
+            idx_ref,
+            self.p["ir_threshold_m"],
+        )
+
+    def match_metrics(self, irs) -> dict:
+        """``val_fmr`` (share of pairs with IR > ``fmr_threshold``) and ``val_ir`` (mean IR)
+        of the validation pairs' inlier ratios; NaN without pairs."""
+        irs = np.asarray(irs, dtype=np.float64)
+        if not len(irs):
+            return {"val_fmr": float("nan"), "val_ir": float("nan")}
+        return {
+            "val_fmr": float(np.mean(irs > self.p["fmr_threshold"])),
+            "val_ir": float(np.mean(irs)),
+        }
+
     def steps_per_epoch(self) -> int:
         n = len(self.train_pairs)
         if self.p["max_pairs_per_epoch"] is not None:

@@ -17,9 +17,23 @@ import numpy as np
 
 from mbesreg.methods.base import MethodResult
 
-__all__ = ["RANSAC_METHODS", "check_ransac_method", "register_on_features"]
+__all__ = ["RANSAC_DEFAULTS", "RANSAC_METHODS", "check_ransac_method", "register_on_features"]
 
 RANSAC_METHODS = ("open3d", "4dof")
+
+#: The RANSAC parameters of the learned feature adapters and their defaults (the paper's;
+#: each adapter adds its ``ransac_n``): 50k iterations with confidence 1 (no early stop),
+#: inlier distance 1.5 m, Open3D's edge-length (0.9) and distance (1.5 m) checkers, no
+#: mutual filter; ``ransac_method`` ``open3d`` or ``4dof``.
+RANSAC_DEFAULTS: dict = {
+    "ransac_iterations": 50_000,
+    "ransac_confidence": 1.0,
+    "ransac_distance_m": 1.5,
+    "checker_edge_length": 0.9,
+    "checker_distance_m": 1.5,
+    "mutual_filter": False,
+    "ransac_method": "open3d",
+}
 
 
 def check_ransac_method(method: str, p: dict) -> None:

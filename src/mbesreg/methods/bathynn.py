@@ -28,7 +28,11 @@ import time
 
 import numpy as np
 
-from mbesreg.methods._feature_ransac import check_ransac_method, register_on_features
+from mbesreg.methods._feature_ransac import (
+    RANSAC_DEFAULTS,
+    check_ransac_method,
+    register_on_features,
+)
 from mbesreg.methods._torch import torch_threads
 from mbesreg.methods.base import MethodContext, MethodResult, with_defaults
 
@@ -43,15 +47,9 @@ DEFAULT_PARAMS: dict = {
     # None: the model's size_submap (7000); larger clouds are subsampled (seeded)
     "max_points": None,
     "ransac_n": 3,
-    "ransac_iterations": 50_000,
-    "ransac_confidence": 1.0,
-    "ransac_distance_m": 1.5,
-    "checker_edge_length": 0.9,
-    "checker_distance_m": 1.5,
-    "mutual_filter": False,
-    # "open3d" (the fork's RANSAC) or "4dof": fpfh_4dof's yaw + translation RANSAC on the
-    # keypoint descriptors, inlier distance ransac_distance_m
-    "ransac_method": "open3d",
+    # RANSAC_DEFAULTS: Open3D's RANSAC (the paper's), or ransac_method "4dof": fpfh_4dof's
+    # yaw + translation RANSAC on the keypoint descriptors, inlier distance ransac_distance_m
+    **RANSAC_DEFAULTS,
 }
 
 #: The adapter interface's name for the defaults.

@@ -27,7 +27,11 @@ import time
 
 import numpy as np
 
-from mbesreg.methods._feature_ransac import check_ransac_method, register_on_features
+from mbesreg.methods._feature_ransac import (
+    RANSAC_DEFAULTS,
+    check_ransac_method,
+    register_on_features,
+)
 from mbesreg.methods._torch import torch_threads
 from mbesreg.methods.base import MethodContext, MethodResult, with_defaults
 
@@ -38,16 +42,9 @@ DEFAULT_PARAMS: dict = {
     # None: the voxel size the model was trained at (1 m when its weights do not say)
     "voxel_size_m": None,
     "ransac_n": 4,
-    "ransac_iterations": 50_000,
-    "ransac_confidence": 1.0,
-    "ransac_distance_m": 1.5,
-    "checker_edge_length": 0.9,
-    "checker_distance_m": 1.5,
-    "mutual_filter": False,
-    # "open3d" (the paper's RANSAC) or "4dof": the yaw + translation RANSAC of fpfh_4dof
-    # (2-point samples, adaptive stop) on the FCGF features, inlier distance
-    # ransac_distance_m, its other settings fpfh_4dof's defaults
-    "ransac_method": "open3d",
+    # RANSAC_DEFAULTS: Open3D's RANSAC (the paper's), or ransac_method "4dof": fpfh_4dof's
+    # yaw + translation RANSAC on the FCGF features, inlier distance ransac_distance_m
+    **RANSAC_DEFAULTS,
 }
 
 

@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from ..ransac import mutual_nn_torch
-from ..train import Trainer, inlier_ratio, nan_low
+from ..train import Trainer, nan_low
 from .infer import extract
 from .loss import LOSS_DEFAULTS, training_loss
 from .network import BathyNN, build_bathynn
@@ -154,29 +154,13 @@ class BathyNNTrainer(Trainer):
 
     @torch.no_grad()
     def validate(self) -> dict:
-        p = self.p
         irs = []
         for i in self.val_indices():
             pair = self.val_pairs[i]
             fs = extract(self.model, pair.points_src, seed=self.seed + 2 * i).features
             fr = extract(self.model, pair.points_ref, seed=self.seed + 2 * i + 1).features
-            i_s, i_r = mutual_nn_torch(fs, fr)
-            irs.append(
-                inlier_ratio(
-                    pair.points_src,
-                    pair.points_ref,
-                    pair.T_ref_src_gt,
-                    i_s,
-                    i_r,
-                    p["ir_threshold_m"],
-                )
-            )
-        irs = np.asarray(irs, dtype=np.float64)
-        nan = float("nan")
-        return {
-            "val_fmr": float(np.mean(irs > p["fmr_threshold"])) if len(irs) else nan,
-            "val_ir": float(np.mean(irs)) if len(irs) else nan,
-        }
+            irs.append(self.pair_inlier_ratio(pair, *mutual_nn_torch(fs, fr)))
+        return self.match_metrics(irs)
 
     def selection_key(self, metrics: dict) -> tuple:
         return (nan_low(metrics["val_fmr"]), nan_low(metrics["val_ir"]))

@@ -26,7 +26,7 @@ from ..data import subsample
 from ..fcgf.network import extract_features
 from ..losses import rotation_error_rad, translation_error_m, weighted_procrustes
 from ..ransac import feature_nearest_neighbours
-from ..train import Trainer, inlier_ratio, nan_low, point_mutual_nn
+from ..train import Trainer, nan_low, point_mutual_nn
 from .loss import inlier_bce_loss, procrustes_loss
 from .network import DGRModel, build_dgr, correspondence_input
 
@@ -210,15 +210,8 @@ class DGRTrainer(Trainer):
         if i not in self._val_cache:
             pair = self.val_pairs[i]
             it = self._putative(pair, None)
-            i_s, i_r = point_mutual_nn(it["vs"], it["fs"], it["vr"], it["fr"])
-            it["ir"] = inlier_ratio(
-                pair.points_src,
-                pair.points_ref,
-                pair.T_ref_src_gt,
-                i_s,
-                i_r,
-                self.p["ir_threshold_m"],
-            )
+            matches = point_mutual_nn(it["vs"], it["fs"], it["vr"], it["fr"])
+            it["ir"] = self.pair_inlier_ratio(pair, *matches)
             for k in ("fs", "fr"):
                 it.pop(k)
             self._val_cache[i] = it
@@ -244,11 +237,9 @@ class DGRTrainer(Trainer):
             pred = (torch.sigmoid(logits) > 0.5).cpu().numpy()
             precisions.append(float(it["labels"][pred].mean()) if pred.any() else 0.0)
             base.append(float(it["labels"].mean()))
-        irs = np.asarray(irs, dtype=np.float64)
         nan = float("nan")
         return {
-            "val_fmr": float(np.mean(irs > p["fmr_threshold"])) if len(irs) else nan,
-            "val_ir": float(np.mean(irs)) if len(irs) else nan,
+            **self.match_metrics(irs),
             "val_succ_rate": float(np.mean(ok)) if ok else nan,
             "val_inlier_precision": float(np.mean(precisions)) if precisions else nan,
             "val_putative_inlier_ratio": float(np.mean(base)) if base else nan,

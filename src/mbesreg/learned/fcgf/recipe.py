@@ -23,7 +23,7 @@ import torch
 
 from ..data import ground_truth_matches, subsample, voxelize
 from ..dgr.network import DGRModel
-from ..train import Trainer, inlier_ratio, nan_low, point_mutual_nn
+from ..train import Trainer, nan_low, point_mutual_nn
 from .loss import hardest_contrastive_loss
 from .network import batched_input, build_fcgf, extract_features
 
@@ -176,22 +176,8 @@ class FCGFTrainer(Trainer):
             pair = self.val_pairs[i]
             vs, fs = extract_features(self.model, pair.points_src, p["voxel_size_m"])
             vr, fr = extract_features(self.model, pair.points_ref, p["voxel_size_m"])
-            i_s, i_r = point_mutual_nn(vs, fs, vr, fr)
-            irs.append(
-                inlier_ratio(
-                    pair.points_src,
-                    pair.points_ref,
-                    pair.T_ref_src_gt,
-                    i_s,
-                    i_r,
-                    p["ir_threshold_m"],
-                )
-            )
-        irs = np.asarray(irs, dtype=np.float64)
-        return {
-            "val_fmr": float(np.mean(irs > p["fmr_threshold"])) if len(irs) else float("nan"),
-            "val_ir": float(np.mean(irs)) if len(irs) else float("nan"),
-        }
+            irs.append(self.pair_inlier_ratio(pair, *point_mutual_nn(vs, fs, vr, fr)))
+        return self.match_metrics(irs)
 
     def selection_key(self, metrics: dict) -> tuple:
         return (nan_low(metrics["val_fmr"]), nan_low(metrics["val_ir"]))

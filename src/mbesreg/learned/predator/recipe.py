@@ -38,7 +38,7 @@ import torch
 
 from ..data import ground_truth_matches, subsample
 from ..ransac import mutual_nn_torch
-from ..train import Trainer, inlier_ratio, nan_low
+from ..train import Trainer, nan_low
 from .loss import predator_loss
 from .network import build_predator
 from .ops import calibrate_neighbors
@@ -216,7 +216,6 @@ class PredatorTrainer(Trainer):
 
     @torch.no_grad()
     def validate(self) -> dict:
-        p = self.p
         self.model.eval()
         irs, recalls = [], []
         terms: dict[str, list] = {"circle_loss": [], "overlap_loss": [], "saliency_loss": []}
@@ -231,17 +230,14 @@ class PredatorTrainer(Trainer):
                 irs.append(0.0)
                 continue
             f = feats.float().cpu().numpy()
-            i_s, i_r = mutual_nn_torch(f[: len(src)], f[len(src) :])
-            irs.append(inlier_ratio(src, ref, pair.T_ref_src_gt, i_s, i_r, p["ir_threshold_m"]))
+            irs.append(self.pair_inlier_ratio(pair, *mutual_nn_torch(f[: len(src)], f[len(src) :])))
             recalls.append(float(stats["recall"]))
             for k in terms:
                 terms[k].append(float(stats[k]))
         self._epochs_validated += 1
-        irs = np.asarray(irs, dtype=np.float64)
         nan = float("nan")
         out = {
-            "val_fmr": float(np.mean(irs > p["fmr_threshold"])) if len(irs) else nan,
-            "val_ir": float(np.mean(irs)) if len(irs) else nan,
+            **self.match_metrics(irs),
             "val_recall": float(np.nanmean(recalls)) if np.isfinite(recalls).any() else nan,
         }
         for k, v in terms.items():
