@@ -1,4 +1,4 @@
-"""One short CUDA check of the learned methods (FCGF / DGR): run it when a GPU is lent.
+"""One short CUDA check of the learned methods: run it when a GPU is lent.
 
     python benchmarks/gpu_check_learned.py [--out results.json]
 
@@ -11,7 +11,11 @@ Steps (a few minutes on one GPU; each prints its timing):
 4. :func:`mbesreg.learned.train.train` for one short epoch of the full FCGF profile on CUDA
    (4 pairs, deterministic mode in warn-only form), then the FCGF adapter on the CUDA model;
 5. DGR: tiny inlier net training steps on CUDA, and one forward of the full 6-D hypercube
-   inlier net (236 M parameters) on the pair's putative correspondences.
+   inlier net (236 M parameters) on the pair's putative correspondences;
+6. Predator and BathyNN: CPU/CUDA parity of a tiny model's descriptors (the adapters'
+   ``features``), :func:`~mbesreg.learned.train.train` for one short epoch of the
+   ``--profile`` network (``full`` by default: 22.8 M and 39.5 k parameters) on CUDA, and
+   the adapter on the trained CUDA model.
 
 Exits 0 with a message when no CUDA device is present. Writes a JSON summary (``--out``).
 """
@@ -55,11 +59,53 @@ def _timed(fn, reps=3):
     return float(np.median(times))
 
 
+def _check_point_method(method: str, dev, profile: str) -> dict:
+    """Step 6 for ``predator`` / ``bathynn``: descriptor parity, one epoch, the adapter."""
+    from importlib import import_module
+
+    from mbesreg.learned import load_model
+    from mbesreg.learned.data import ArrayPairs, make_synthetic_pair
+    from mbesreg.learned.train import train
+    from mbesreg.methods import get_adapter
+    from mbesreg.methods.base import MethodContext
+
+    package = import_module(f"mbesreg.learned.{method}")
+    adapter = get_adapter(method)
+    pair = make_synthetic_pair(0)
+    torch.manual_seed(0)
+    tiny = getattr(package, f"build_{method}")("tiny").eval()
+    f_cpu = adapter.features(pair.points_src, None, MethodContext(model=tiny))
+    f_dev = adapter.features(pair.points_src, None, MethodContext(model=tiny.to(dev)))
+    res = {"parity_max_abs_diff": float(np.abs(np.asarray(f_cpu) - np.asarray(f_dev)).max())}
+    with tempfile.TemporaryDirectory() as tmp:
+        pairs = [make_synthetic_pair(s) for s in range(2)]
+        t0 = time.perf_counter()
+        summary = train(method, [ArrayPairs.from_pairs(pairs)], pairs[:1], Path(tmp) / method,
+                        {"profile": profile, "epochs": 1, "batch_size": 1, "max_val_pairs": 1},
+                        device=dev, progress=False)  # fmt: skip
+        res["train_epoch_s"] = time.perf_counter() - t0
+        res["train_loss"] = float(summary["log"][-1]["train_loss"])
+        model = load_model(summary["checkpoint"], dev)
+        t0 = time.perf_counter()
+        reg = adapter.register(
+            pair.points_src, pair.points_ref, {}, context=MethodContext(model=model)
+        )
+        res["register_s"] = time.perf_counter() - t0
+        res["status"] = reg.status
+    print(f"6. {method}: parity {res['parity_max_abs_diff']:.2e}, {profile} epoch "
+          f"{res['train_epoch_s']:.1f} s (loss {res['train_loss']:.3f}), adapter "
+          f"{res['register_s']:.2f} s, {res['status']}")  # fmt: skip
+    return res
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=None, help="write the JSON summary here")
     ap.add_argument(
         "--device", default="cuda", help="cuda (default); 'cpu' dry-runs the same steps slowly"
+    )
+    ap.add_argument(
+        "--profile", default="full", help="step 6's Predator / BathyNN training profile"
     )
     args = ap.parse_args(argv)
     if args.device.startswith("cuda") and not torch.cuda.is_available():
@@ -219,7 +265,11 @@ def main(argv=None) -> int:
             f"   DGR full hypercube inlier forward: {out['dgr_full_forward_s']:.2f} s "
             f"(incl. kernel maps), peak {out['dgr_full_peak_mem_gib']:.2f} GiB"
         )
+    for method in ("predator", "bathynn"):
+        out[method] = _check_point_method(method, dev, args.profile)
     ok = out["cpu_cuda_max_abs_diff"] < 1e-3 and all(np.isfinite(out["fcgf_train_losses"]))
+    ok = ok and all(out[m]["parity_max_abs_diff"] < 1e-3 for m in ("predator", "bathynn"))
+    ok = ok and all(np.isfinite(out[m]["train_loss"]) for m in ("predator", "bathynn"))
     out["ok"] = bool(ok)
     print("gpu_check_learned:", "OK" if ok else "FAILED")
     if args.out is not None:
