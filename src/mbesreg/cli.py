@@ -15,6 +15,7 @@ Examples::
     mbesreg info cube.zarr
     mbesreg zoo update --from results/train-cpu/models --zoo models
     mbesreg zoo check
+    mbesreg evaluate my_method.parquet --pairs results/dotson-sim/pairs/test/overlap~0.6 --json
 """
 
 from __future__ import annotations
@@ -323,11 +324,66 @@ def _run_zoo(args: argparse.Namespace) -> int:
     return 0
 
 
+# -- evaluate -------------------------------------------------------------------------------
+
+
+def _add_evaluate(p: argparse.ArgumentParser) -> None:
+    p.add_argument("predictions", type=Path,
+                   help="predictions file: parquet (our schema; pair_id and T_ref_src_pred "
+                   "required) or CSV (pair_id, t00 .. t33)")  # fmt: skip
+    p.add_argument("--pairs", type=Path, required=True,
+                   help="pairs folder (pairs.parquet + clouds.zarr), e.g. "
+                   "results/dotson-sim/pairs/test/overlap~0.6")  # fmt: skip
+    p.add_argument("--method", default=None, help="name in the row (default: the file's)")
+    p.add_argument("--resolution-m", type=float, default=2.0,
+                   help="consistency grid cell (default: %(default)s m)")  # fmt: skip
+    p.add_argument("--distance-scale", type=float, default=1.0,
+                   help="scale of every distance threshold (default: %(default)s)")  # fmt: skip
+    p.add_argument("--metrics-out", type=Path, default=None,
+                   help="also write the per-pair metrics here (parquet)")  # fmt: skip
+    p.add_argument("--json", action="store_true", help="print the summary row as JSON")
+
+
+def _run_evaluate(args: argparse.Namespace) -> int:
+    import math
+
+    from ._atomic import atomic_file
+    from .evaluate import PredictionsError, evaluate_file
+    from .tables import summary_table_markdown
+
+    try:
+        metrics, row = evaluate_file(
+            args.predictions,
+            args.pairs,
+            method=args.method,
+            resolution_m=args.resolution_m,
+            distance_scale=args.distance_scale,
+        )
+    except PredictionsError as e:
+        raise CommandError(str(e)) from e
+    if args.metrics_out is not None:
+        with atomic_file(args.metrics_out) as tmp:
+            metrics.to_parquet(tmp, index=False)
+    if args.json:
+        clean = {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in row.items()}
+        print(json.dumps(clean, default=float, sort_keys=False))
+    else:
+        import pandas as pd
+
+        print(summary_table_markdown(pd.DataFrame([row])), end="")
+    return 0
+
+
 #: Subcommands by name (the order is the order of ``mbesreg --help``).
 COMMANDS: dict[str, Command] = {
     "ingest": Command("read sonar files into a ping cube (zarr)", _add_ingest, _run_ingest),
     "info": Command("summarise a ping cube", _add_info, _run_info),
     "zoo": Command("the model zoo: update it from a training run, or check it", _add_zoo, _run_zoo),
+    "evaluate": Command(
+        "score one predictions file on one pairs folder (no Snakemake)",
+        _add_evaluate,
+        _run_evaluate,
+    ),
 }
 
 
