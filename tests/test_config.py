@@ -10,7 +10,14 @@ import pytest
 import yaml
 from support import ROOT
 
-from mbesreg.config import ConfigError, check_config, load_config, pair_splits, validate_schema
+from mbesreg.config import (
+    ConfigError,
+    check_config,
+    external_prediction_files,
+    load_config,
+    pair_splits,
+    validate_schema,
+)
 from mbesreg.pairs import PairConfig
 from mbesreg.simulate.sonar import SonarConfig
 from mbesreg.simulate.terrain import TerrainConfig
@@ -169,3 +176,25 @@ def test_snakemake_rejects_a_misspelt_key_at_parse_time(tmp_path):
     assert p.returncode != 0
     assert "seeed" in p.stdout + p.stderr
     assert not (tmp_path / "results").exists()
+
+
+def test_external_methods_need_their_prediction_files(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    raw = _raw(TINY)
+    raw["methods"]["mine"] = {"adapter": "external"}
+    with pytest.raises(ConfigError, match=r"methods\.mine\.predictions: adapter external needs"):
+        check_config(validate_schema(raw))
+    raw["methods"]["mine"]["predictions"] = "p/{split}.csv"
+    with pytest.raises(ConfigError, match=r"has no \{overlap\}"):
+        check_config(validate_schema(raw))
+    raw["methods"]["mine"]["predictions"] = "p/{split}/{overlap}.csv"
+    with pytest.raises(ConfigError, match=r"not found: p/test/0\.2\.csv \(test, 0\.2\)"):
+        check_config(validate_schema(raw))
+    for r in ("0.2", "0.6", "1.0"):  # the tiny config's levels
+        (tmp_path / "p" / "test").mkdir(parents=True, exist_ok=True)
+        (tmp_path / "p" / "test" / f"{r}.csv").write_text("pair_id\n")
+    cfg = check_config(validate_schema(raw))
+    assert external_prediction_files(cfg, "mine")[("test", "0.6")] == "p/test/0.6.csv"
+    raw["methods"]["gicp"]["predictions"] = "p/{split}/{overlap}.csv"
+    with pytest.raises(ConfigError, match=r"methods\.gicp\.predictions: only adapter external"):
+        check_config(validate_schema(raw))

@@ -200,3 +200,47 @@ def test_snakemake_report(tiny_run):
     assert report.stat().st_size > 100_000  # the figures are embedded
     for caption in ("Consistency", "summary", "trajectory"):
         assert caption.lower() in html.lower(), caption
+
+
+def test_external_predictions_join_the_tables(tiny_run, tmp_path):
+    # a copy of the finished tiny run, plus a method whose predictions come from CSV files
+    # (the ground truth, with pair 0 of level 0.6 moved by 20 m)
+    work = tmp_path / "run"
+    shutil.copytree(tiny_run, work, symlinks=True)
+    cfg = yaml.safe_load((work / "tiny.yaml").read_text())
+    levels = [f"{r:.1f}" for r in cfg["pairs"]["overlaps"]]
+    (work / "ext" / "test").mkdir(parents=True)
+    for r in levels:
+        gt = pd.read_parquet(work / "results" / "tiny-sim" / "predictions" / "gt" / "test"
+                             / f"overlap~{r}.parquet")  # fmt: skip
+        T = np.stack([np.asarray(t, dtype=float) for t in gt["T_ref_src_pred"]])
+        if r == "0.6":
+            T[0, 3] += 20.0  # t03: the x translation
+        cols = {f"t{i}{j}": T[:, 4 * i + j] for i in range(4) for j in range(4)}
+        pd.DataFrame({"pair_id": gt["pair_id"], **cols}).to_csv(
+            work / "ext" / "test" / f"{r}.csv", index=False
+        )
+    cfg["methods"]["mine"] = {"adapter": "external", "predictions": "ext/{split}/{overlap}.csv"}
+    conf = work / "with-external.yaml"
+    conf.write_text(yaml.safe_dump(cfg))
+    args = ("-s", SNAKEFILE, "-d", str(work), "--cores", "2", "--configfile", str(conf))
+    jobs = _job_counts(_snakemake(*args, "-n").stdout)
+    assert jobs["metrics"] == 1 and "predict_shard" not in jobs and "train_model" not in jobs
+    _snakemake(*args)
+    res = work / "results" / "tiny-sim"
+    pred = pd.read_parquet(res / "predictions" / "mine" / "test" / "overlap~0.6.parquet")
+    assert set(pred["adapter"]) == {"external"} and set(pred["method"]) == {"mine"}
+    summary = pd.read_csv(res / "tables" / "summary.csv", keep_default_na=False,
+                          na_values=[""]).set_index(["method", "overlap"])  # fmt: skip
+    n06 = summary.loc[("mine", 0.6), "n_pairs"]
+    assert summary.loc[("mine", 0.6), "recall_all"] == pytest.approx((n06 - 1) / n06)
+    for r in (0.2, 1.0):
+        assert summary.loc[("mine", r), "recall_all"] == 1.0
+    assert "mine" in (res / "tables" / "summary.md").read_text()
+    # a changed prediction file reruns that method's metrics (its sha256 is a parameter)
+    f = work / "ext" / "test" / "1.0.csv"
+    df = pd.read_csv(f, dtype={"pair_id": str})
+    df.loc[0, "t03"] += 1.0
+    df.to_csv(f, index=False)
+    jobs = _job_counts(_snakemake(*args, "-n").stdout)
+    assert jobs["metrics"] == 1 and "predict_shard" not in jobs

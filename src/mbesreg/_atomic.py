@@ -1,15 +1,26 @@
-"""Write-then-rename helpers: a stage's output appears complete or not at all."""
+"""File helpers: write-then-rename (a stage's output appears complete or not at all), and
+the sha256 of a file."""
 
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import os
 import shutil
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
 
-__all__ = ["atomic_dir", "atomic_file", "remove_path"]
+__all__ = ["atomic_dir", "atomic_file", "remove_path", "sha256_file"]
+
+
+def sha256_file(path: str | Path) -> str:
+    """Hex sha256 of a file."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
 
 
 def remove_path(path: Path) -> None:

@@ -23,6 +23,8 @@ __all__ = [
     "ConfigError",
     "check_config",
     "evaluation_splits",
+    "external_methods",
+    "external_prediction_files",
     "learned_methods",
     "load_config",
     "method_params",
@@ -78,6 +80,22 @@ def learned_methods(config: dict) -> list[str]:
     return [m for m, s in config.get("methods", {}).items() if ADAPTERS[s["adapter"]].learned]
 
 
+def external_methods(config: dict) -> list[str]:
+    """Configured methods whose predictions come from files (``adapter: external``)."""
+    return [m for m, s in config.get("methods", {}).items() if ADAPTERS[s["adapter"]].external]
+
+
+def external_prediction_files(config: dict, method: str) -> dict[tuple[str, str], str]:
+    """``(split, overlap) -> file`` of an external method, for every evaluated level
+    (``overlap`` as in the result paths: ``0.6``)."""
+    pattern = config["methods"][method]["predictions"]
+    return {
+        (s, f"{r:.1f}"): pattern.format(split=s, overlap=f"{r:.1f}")
+        for s in evaluation_splits(config)
+        for r in config["pairs"]["overlaps"]
+    }
+
+
 def evaluation_splits(config: dict) -> list[str]:
     return list(config["benchmark"]["splits"])
 
@@ -116,6 +134,27 @@ def _check_type(method: str, key: str, value, default) -> None:
         )
 
 
+def _check_external(config: dict, name: str, spec: dict, external: bool) -> None:
+    key = f"config key methods.{name}.predictions"
+    if not external:
+        if spec.get("predictions"):
+            raise ConfigError(f"{key}: only adapter external takes prediction files")
+        return
+    pattern = spec.get("predictions")
+    if not pattern:
+        raise ConfigError(f"{key}: adapter external needs a path pattern of its predictions")
+    for field in ("{split}", "{overlap}"):
+        if field not in pattern:
+            raise ConfigError(f"{key}: the pattern {pattern!r} has no {field}")
+    try:
+        files = external_prediction_files(config, name)
+    except (KeyError, IndexError, ValueError) as e:
+        raise ConfigError(f"{key}: bad pattern {pattern!r} ({e})") from e
+    missing = [f"{f} ({s}, {r})" for (s, r), f in files.items() if not Path(f).is_file()]
+    if missing:
+        raise ConfigError(f"{key}: prediction file(s) not found: {', '.join(missing[:3])}")
+
+
 def check_config(config: dict) -> dict:
     """Checks beyond the schema; returns the config. Raises :class:`ConfigError`."""
     methods = config.get("methods", {})
@@ -131,6 +170,7 @@ def check_config(config: dict) -> dict:
         for k, v in (spec.get("params") or {}).items():
             _check_type(name, k, v, defaults[k])
         info = ADAPTERS[adapter]
+        _check_external(config, name, spec, info.external)
         if not info.learned:
             for key in ("weights", "features_from"):
                 if spec.get(key):

@@ -26,12 +26,15 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from ._atomic import sha256_file
 from .methods.base import protocol_success
 
 __all__ = [
     "ROTATION_TOLERANCE",
     "PredictionsError",
     "evaluate_file",
+    "file_sha256",
+    "import_predictions",
     "read_predictions",
 ]
 
@@ -139,6 +142,40 @@ def read_predictions(path: str | Path, pair_ids) -> pd.DataFrame:
         if c not in df.columns:
             df[c] = None
     return df.set_index("pair_id", drop=False).loc[want].reset_index(drop=True)
+
+
+def file_sha256(path: str | Path) -> str:
+    """Hex sha256 of a file (a rerun trigger of external predictions)."""
+    return sha256_file(path)
+
+
+def import_predictions(
+    path: str | Path, pairs_path: str | Path, out_path: str | Path, *, method: str
+) -> pd.DataFrame:
+    """Check an external predictions file against its pairs table and write it as our
+    predictions file (every column of the schema; ``adapter`` ``external``, ``threads`` 0,
+    the file's path and sha256 in ``diagnostics``); returns the rows as written."""
+    import json
+
+    from .predict import PREDICTION_COLUMNS, write_predictions
+
+    table = pd.read_parquet(pairs_path, columns=["pair_id"])
+    df = read_predictions(path, table["pair_id"])
+    n = len(df)
+    defaults = {
+        "iterations": [None] * n,
+        "fitness": [None] * n,
+        "inlier_rmse": [None] * n,
+        "n_correspondences": [None if c is None else len(c) for c in df["corr_src"]],
+        "diagnostics": [json.dumps({"source": str(path), "sha256": file_sha256(path)})] * n,
+    }
+    for k, v in defaults.items():
+        if k not in df.columns:
+            df[k] = v
+    df["method"] = method
+    df["adapter"] = "external"
+    df["threads"] = 0
+    return write_predictions(df[list(PREDICTION_COLUMNS)], out_path)
 
 
 def evaluate_file(

@@ -102,13 +102,19 @@ def compute_method_metrics(
 
     ``entries``: dicts with ``split``, ``overlap`` and the ``pairs``, ``clouds``,
     ``predictions`` and ``metrics`` paths of each level, and optionally its prediction
-    ``shards`` (gathered into ``predictions`` first, in order). Each level's metrics go to
-    its ``metrics`` path, all of them (with the runtimes joined) to ``out_path``.
+    ``shards`` (gathered into ``predictions`` first, in order) or, for an external method,
+    its ``external`` predictions file (checked and converted into ``predictions``). Each
+    level's metrics go to its ``metrics`` path, all of them (with the runtimes joined) to
+    ``out_path``.
     """
     from .predict import gather_predictions
 
     for e in entries:
-        if e.get("shards"):
+        if e.get("external"):
+            from .evaluate import import_predictions
+
+            import_predictions(e["external"], e["pairs"], e["predictions"], method=method)
+        elif e.get("shards"):
             gather_predictions(e["shards"], e["predictions"])
         compute_metrics(
             e["pairs"],

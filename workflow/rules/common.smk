@@ -13,7 +13,15 @@ from snakemake.utils import validate
 # the workflow runs from a checkout: import mbesreg from src/ even where it is not installed
 sys.path.insert(0, str(Path(workflow.basedir) / "src"))
 
-from mbesreg.config import check_config, learned_methods, method_params, pair_splits
+from mbesreg.config import (
+    check_config,
+    external_methods,
+    external_prediction_files,
+    learned_methods,
+    method_params,
+    pair_splits,
+)
+from mbesreg.evaluate import file_sha256
 from mbesreg.methods import ADAPTERS, adapter_source_hash
 from mbesreg.pairs import index_step
 
@@ -36,6 +44,8 @@ LEARNED = learned_methods(config)
 # learned methods trained here, and those given user weights instead
 TRAINED = [m for m in LEARNED if not config["methods"][m]["weights"]]
 IMPORTED = [m for m in LEARNED if config["methods"][m]["weights"]]
+# methods whose predictions come from files (no prediction jobs)
+EXTERNAL = external_methods(config)
 
 
 wildcard_constraints:
@@ -194,10 +204,21 @@ def metric_entries(method, survey=None):
 
 
 def metric_entries_with_shards(wildcards):
+    """Each level's entry with its prediction shards, or for an external method its
+    prediction file (``external``)."""
     entries = metric_entries(wildcards.method, wildcards.survey)
+    files = (
+        external_prediction_files(config, wildcards.method)
+        if wildcards.method in EXTERNAL
+        else None
+    )
     for e in entries:
-        e["shards"] = prediction_shards(wildcards.survey, wildcards.method, e["split"],
-                                        e["overlap"])  # fmt: skip
+        if files is not None:
+            e["shards"] = []
+            e["external"] = files[(e["split"], e["overlap"])]
+        else:
+            e["shards"] = prediction_shards(wildcards.survey, wildcards.method, e["split"],
+                                            e["overlap"])  # fmt: skip
     return entries
 
 
@@ -207,11 +228,18 @@ def metrics_inputs(wildcards):
         "pairs": [e["pairs"] for e in entries],
         "clouds": [e["clouds"] for e in entries],
         "shards": [s for e in entries for s in e["shards"]],
+        "external": [e["external"] for e in entries if e.get("external")],
     }
 
 
 def metrics_entries(wildcards):
-    return canonical(metric_entries_with_shards(wildcards))
+    """The metrics job's parameters: its entries and, for an external method, the sha256
+    of each prediction file (a changed file reruns the job)."""
+    entries = metric_entries_with_shards(wildcards)
+    for e in entries:
+        if e.get("external"):
+            e["external_sha256"] = file_sha256(e["external"])
+    return canonical(entries)
 
 
 # --- tables and figures ---------------------------------------------------------------------

@@ -44,7 +44,8 @@ $defs:
     properties:
       adapter:
         type: string
-        enum: ["null", gt, icp, gicp, gicp_small, fpfh, fpfh_4dof, fcgf, dgr, predator, bathynn]
+        enum: ["null", gt, icp, gicp, gicp_small, fpfh, fpfh_4dof, fcgf, dgr, predator, bathynn,
+               external]
         description: adapter module under mbesreg.methods
       params:
         type: object
@@ -70,6 +71,13 @@ $defs:
         description: >
           with `weights`: the architecture profile the file must hold (a mismatch is an
           error naming the file when it is imported)
+      predictions:
+        type: [string, "null"]
+        default: null
+        description: >
+          adapter external: path pattern of the method's prediction files over {split} and
+          {overlap} (e.g. preds/{split}/{overlap}.parquet; parquet in the predictions schema
+          with pair_id and T_ref_src_pred, or CSV with pair_id and t00 .. t33)
       features_from:
         type: [string, "null"]
         default: null

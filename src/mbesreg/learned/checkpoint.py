@@ -22,7 +22,6 @@ an upstream BathyNN ``.pt`` (``model_state_dict``) through
 
 from __future__ import annotations
 
-import hashlib
 import os
 import pickle
 import types
@@ -31,6 +30,8 @@ from pathlib import Path
 
 import torch
 from torch import nn
+
+from .._atomic import sha256_file
 
 __all__ = [
     "CHECKPOINT_FORMAT",
@@ -52,15 +53,6 @@ LEARNED_PACKAGES = ("fcgf", "dgr", "predator", "bathynn")
 
 class ChecksumError(ValueError):
     """A weights file does not have the expected sha256."""
-
-
-def sha256_file(path: str | Path) -> str:
-    """Hex sha256 of a file."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def save_checkpoint(

@@ -35,6 +35,7 @@ class AdapterInfo:
     ``baseline``: success is true by definition (null, gt). ``needs_gt``: the runner hands
     it the ground truth (gt only). ``feature_based``: returns feature correspondences (IR
     and FMR are scored). ``learned``: needs a trained model (a ``train`` rule runs first).
+    ``external``: predictions made elsewhere, read from files (no prediction jobs).
     """
 
     module: str
@@ -42,6 +43,7 @@ class AdapterInfo:
     needs_gt: bool = False
     feature_based: bool = False
     learned: bool = False
+    external: bool = False
 
 
 ADAPTERS: dict[str, AdapterInfo] = {
@@ -56,6 +58,7 @@ ADAPTERS: dict[str, AdapterInfo] = {
     "dgr": AdapterInfo("mbesreg.methods.dgr", feature_based=True, learned=True),
     "predator": AdapterInfo("mbesreg.methods.predator", feature_based=True, learned=True),
     "bathynn": AdapterInfo("mbesreg.methods.bathynn", feature_based=True, learned=True),
+    "external": AdapterInfo("mbesreg.methods.external", external=True),
 }
 
 
