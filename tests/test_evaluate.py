@@ -72,6 +72,21 @@ def test_csv_with_matrix_columns(pairs_folder, tmp_path):
     assert row["runtime_s_median"] == 2.0 and row["runtime_s_mean"] == 3.0
 
 
+def test_npz_with_4x4_matrices(pairs_folder, tmp_path):
+    path = tmp_path / "m.npz"
+    T = np.stack([T_GT, T_GT, np.eye(4)])
+    np.savez(path, pair_id=np.array(IDS), T_ref_src_pred=T, runtime_s=np.array([1.0, 1.0, 4.0]))
+    _, row = evaluate_file(path, pairs_folder)
+    assert row["method"] == "m" and row["recall_all"] == pytest.approx(2 / 3)
+    assert row["runtime_s_mean"] == 2.0
+    np.savez(tmp_path / "bad.npz", pair_id=np.array(IDS), T_ref_src_pred=np.zeros((3, 9)))
+    with pytest.raises(PredictionsError, match=r"bad\.npz: T_ref_src_pred must be \(3, 16\)"):
+        read_predictions(tmp_path / "bad.npz", IDS)
+    np.savez(tmp_path / "ids.npz", T_ref_src_pred=T)
+    with pytest.raises(PredictionsError, match=r"ids\.npz: no pair_id array"):
+        read_predictions(tmp_path / "ids.npz", IDS)
+
+
 @pytest.mark.parametrize(
     ("change", "message"),
     [

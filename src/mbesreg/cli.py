@@ -330,7 +330,7 @@ def _run_zoo(args: argparse.Namespace) -> int:
 def _add_evaluate(p: argparse.ArgumentParser) -> None:
     p.add_argument("predictions", type=Path,
                    help="predictions file: parquet (our schema; pair_id and T_ref_src_pred "
-                   "required) or CSV (pair_id, t00 .. t33)")  # fmt: skip
+                   "required), CSV (pair_id, t00 .. t33) or npz")  # fmt: skip
     p.add_argument("--pairs", type=Path, required=True,
                    help="pairs folder (pairs.parquet + clouds.zarr), e.g. "
                    "results/dotson-sim/pairs/test/overlap~0.6")  # fmt: skip

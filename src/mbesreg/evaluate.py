@@ -9,6 +9,9 @@ of it with at least ``pair_id`` and ``T_ref_src_pred``:
 * parquet: ``T_ref_src_pred`` a list of 16 floats (row-major 4 x 4);
 * CSV: ``pair_id`` and 16 columns ``t00`` .. ``t33`` (``t<row><column>``), optionally
   ``success``, ``status``, ``runtime_s``.
+* npz: arrays ``pair_id`` (N strings) and ``T_ref_src_pred`` ((N, 16) row-major or
+  (N, 4, 4)), optionally ``success``, ``status``, ``runtime_s`` (N each); no pickled
+  objects.
 
 Missing optional columns get neutral values: ``success`` from the protocol's rule (a
 returned identity is a failure), ``status`` ``"ok"``, ``runtime_s`` NaN, no
@@ -55,6 +58,28 @@ def _first(ids, n: int = 5) -> str:
     return ", ".join(map(str, ids[:n])) + more
 
 
+def _npz_table(path: Path) -> pd.DataFrame:
+    with np.load(path, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    for key in ("pair_id", "T_ref_src_pred"):
+        if key not in arrays:
+            raise PredictionsError(f"{path}: no {key} array")
+    n = len(arrays["pair_id"])
+    T = np.asarray(arrays["T_ref_src_pred"], dtype=np.float64)
+    if T.shape not in ((n, 16), (n, 4, 4)):
+        raise PredictionsError(
+            f"{path}: T_ref_src_pred must be ({n}, 16) or ({n}, 4, 4), got {T.shape}"
+        )
+    df = pd.DataFrame({"pair_id": arrays["pair_id"].astype(str)})
+    df["T_ref_src_pred"] = list(T.reshape(n, 16))
+    for key in ("success", "status", "runtime_s"):
+        if key in arrays:
+            if len(arrays[key]) != n:
+                raise PredictionsError(f"{path}: {key} has {len(arrays[key])} values for {n} pairs")
+            df[key] = arrays[key]
+    return df
+
+
 def _load_table(path: Path) -> pd.DataFrame:
     if not path.is_file():
         raise PredictionsError(f"{path}: predictions file not found")
@@ -64,8 +89,12 @@ def _load_table(path: Path) -> pd.DataFrame:
             df = pd.read_parquet(path)
         elif suffix == ".csv":
             df = pd.read_csv(path, dtype={"pair_id": str})
+        elif suffix == ".npz":
+            df = _npz_table(path)
         else:
-            raise PredictionsError(f"{path}: unknown predictions format {suffix!r} (parquet, csv)")
+            raise PredictionsError(
+                f"{path}: unknown predictions format {suffix!r} (parquet, csv, npz)"
+            )
     except PredictionsError:
         raise
     except Exception as e:  # a truncated or foreign file

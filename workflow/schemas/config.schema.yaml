@@ -77,7 +77,7 @@ $defs:
         description: >
           adapter external: path pattern of the method's prediction files over {split} and
           {overlap} (e.g. preds/{split}/{overlap}.parquet; parquet in the predictions schema
-          with pair_id and T_ref_src_pred, or CSV with pair_id and t00 .. t33)
+          with pair_id and T_ref_src_pred, CSV with pair_id and t00 .. t33, or npz)
       features_from:
         type: [string, "null"]
         default: null

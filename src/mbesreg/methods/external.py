@@ -4,7 +4,8 @@ Nothing is registered here: the workflow reads the method's predictions from
 ``methods.<name>.predictions``, a path pattern over ``{split}`` and ``{overlap}`` (the
 values of the result paths: ``test``, ``0.6``), one file per evaluated (split, level), in
 one of the formats of :mod:`mbesreg.evaluate` (parquet in our predictions schema with at
-least ``pair_id`` and ``T_ref_src_pred``, or CSV with ``pair_id`` and ``t00`` .. ``t33``).
+least ``pair_id`` and ``T_ref_src_pred``, CSV with ``pair_id`` and ``t00`` .. ``t33``, or
+npz with the arrays ``pair_id`` and ``T_ref_src_pred``).
 Each file is checked against its pairs and converted to our predictions file
 (:func:`mbesreg.pipeline.import_predictions`); its sha256 is a parameter of the metrics job,
 so a changed file reruns that method's metrics, tables and figures.
