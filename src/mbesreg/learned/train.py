@@ -48,7 +48,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .checkpoint import load_checkpoint, load_model, save_checkpoint, sha256_file
+from .checkpoint import (
+    LEARNED_PACKAGES,
+    load_checkpoint,
+    load_model,
+    save_checkpoint,
+    sha256_file,
+)
 from .data import PairSet, as_pair_set
 from .ransac import mutual_nn_torch
 
@@ -66,15 +72,10 @@ __all__ = [
     "train",
 ]
 
-#: The training recipe of each learned method: a module with ``DEFAULTS`` (training
-#: parameters: ``common`` values, then per-profile values) and ``TRAINER`` (a
-#: :class:`Trainer` subclass). Imported on first use.
-RECIPES: dict[str, str] = {
-    "fcgf": "mbesreg.learned.fcgf.recipe",
-    "dgr": "mbesreg.learned.dgr.recipe",
-    "predator": "mbesreg.learned.predator.recipe",
-    "bathynn": "mbesreg.learned.bathynn.recipe",
-}
+#: The training recipe of each learned method, its package's ``recipe`` module:
+#: ``DEFAULTS`` (training parameters: ``common`` values, then per-profile values) and
+#: ``TRAINER`` (a :class:`Trainer` subclass). Imported on first use.
+RECIPES: dict[str, str] = {m: f"mbesreg.learned.{m}.recipe" for m in LEARNED_PACKAGES}
 
 
 def recipe(method: str):

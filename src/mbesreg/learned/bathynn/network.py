@@ -43,6 +43,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from .._arch import count_parameters, profile_arch_from
 from .ops import (
     farthest_point_sampling,
     fps_count,
@@ -362,18 +363,6 @@ def build_bathynn(profile: str = "tiny", **overrides) -> BathyNN:
 
     ``overrides`` replace entries of :data:`BATHYNN_PROFILES` (e.g. ``size_submap``).
     """
-    if profile not in BATHYNN_PROFILES:
-        raise ValueError(
-            f"unknown BathyNN profile {profile!r}; use one of {sorted(BATHYNN_PROFILES)}"
-        )
-    arch = copy.deepcopy(BATHYNN_PROFILES[profile])
-    unknown = set(overrides) - set(arch)
-    if unknown:
-        raise ValueError(f"unknown BathyNN architecture keys: {sorted(unknown)}")
-    arch.update(overrides)
-    return model_from_arch(arch, profile)
-
-
-def count_parameters(model: nn.Module) -> int:
-    """Number of trainable parameters (BN running statistics excluded)."""
-    return sum(p.numel() for p in model.parameters())
+    return model_from_arch(
+        profile_arch_from(BATHYNN_PROFILES, profile, "BathyNN", overrides), profile
+    )

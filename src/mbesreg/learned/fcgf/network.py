@@ -33,13 +33,13 @@ Input: voxels ``floor(xyz / voxel_size)`` at 1 m, one constant feature 1 per vox
 
 from __future__ import annotations
 
-import copy
 from collections.abc import Sequence
 
 import numpy as np
 import torch
 from torch import nn
 
+from .._arch import count_parameters, profile_arch_from
 from ..data import Voxels, voxelize
 from ..sparse import (
     HYPERCUBE,
@@ -209,9 +209,7 @@ def model_from_arch(arch: dict, profile: str = "custom") -> ResUNet:
 
 def profile_arch(profile: str) -> dict:
     """The ``arch`` dict of an FCGF network of ``profile`` (without building it)."""
-    if profile not in FCGF_PROFILES:
-        raise ValueError(f"unknown FCGF profile {profile!r}; use one of {sorted(FCGF_PROFILES)}")
-    return copy.deepcopy(FCGF_PROFILES[profile])
+    return profile_arch_from(FCGF_PROFILES, profile, "FCGF")
 
 
 def build_fcgf(profile: str = "tiny", **overrides) -> ResUNet:
@@ -220,22 +218,10 @@ def build_fcgf(profile: str = "tiny", **overrides) -> ResUNet:
     ``overrides`` replace entries of :data:`FCGF_PROFILES` (e.g. ``bn_momentum``).
     The module gets the attributes ``method = "fcgf"`` and ``profile``.
     """
-    if profile not in FCGF_PROFILES:
-        raise ValueError(f"unknown FCGF profile {profile!r}; use one of {sorted(FCGF_PROFILES)}")
-    arch = copy.deepcopy(FCGF_PROFILES[profile])
-    unknown = set(overrides) - set(arch)
-    if unknown:
-        raise ValueError(f"unknown FCGF architecture keys: {sorted(unknown)}")
-    arch.update(overrides)
-    model = ResUNet(**arch)
+    model = ResUNet(**profile_arch_from(FCGF_PROFILES, profile, "FCGF", overrides))
     model.method = "fcgf"
     model.profile = profile
     return model
-
-
-def count_parameters(model: nn.Module) -> int:
-    """Number of trainable parameters (BN running statistics excluded)."""
-    return sum(p.numel() for p in model.parameters())
 
 
 def model_device(model: nn.Module) -> torch.device:

@@ -51,6 +51,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from .._arch import count_parameters, profile_arch_from
 from .kernels import layer_kernel_points
 from .ops import Batch
 
@@ -418,11 +419,6 @@ class Predator(nn.Module):
         return feats, overlap, saliency
 
 
-def count_parameters(model: nn.Module) -> int:
-    """All parameters, the fixed kernel points included (the fork's count)."""
-    return sum(p.numel() for p in model.parameters())
-
-
 def model_from_arch(arch: dict, profile: str = "custom") -> Predator:
     """Rebuild a :class:`Predator` from its ``arch`` dict."""
     model = Predator(**arch)
@@ -438,11 +434,7 @@ _FREE_KEYS = ("neighbor_limits", "first_subsampling_dl", "kernel_seed", "bn_mome
 def profile_arch(profile: str) -> dict:
     """What ``profile`` fixes of a Predator's ``arch`` (widths, kernel, GNN), without
     building it; the neighbour caps, grid size and kernel seed are left out."""
-    if profile not in PREDATOR_PROFILES:
-        raise ValueError(
-            f"unknown Predator profile {profile!r}; use one of {sorted(PREDATOR_PROFILES)}"
-        )
-    arch = copy.deepcopy(PREDATOR_PROFILES[profile])
+    arch = profile_arch_from(PREDATOR_PROFILES, profile, "Predator")
     return {k: v for k, v in arch.items() if k not in _FREE_KEYS}
 
 
@@ -451,13 +443,6 @@ def build_predator(profile: str = "tiny", **overrides) -> Predator:
 
     ``overrides`` replace entries of :data:`PREDATOR_PROFILES` (e.g. ``neighbor_limits``).
     """
-    if profile not in PREDATOR_PROFILES:
-        raise ValueError(
-            f"unknown Predator profile {profile!r}; use one of {sorted(PREDATOR_PROFILES)}"
-        )
-    arch = copy.deepcopy(PREDATOR_PROFILES[profile])
-    unknown = set(overrides) - set(arch)
-    if unknown:
-        raise ValueError(f"unknown Predator architecture keys: {sorted(unknown)}")
-    arch.update(overrides)
-    return model_from_arch(arch, profile)
+    return model_from_arch(
+        profile_arch_from(PREDATOR_PROFILES, profile, "Predator", overrides), profile
+    )
