@@ -36,7 +36,6 @@ __all__ = [
     "ROTATION_TOLERANCE",
     "PredictionsError",
     "evaluate_file",
-    "file_sha256",
     "import_predictions",
     "read_predictions",
 ]
@@ -173,11 +172,6 @@ def read_predictions(path: str | Path, pair_ids) -> pd.DataFrame:
     return df.set_index("pair_id", drop=False).loc[want].reset_index(drop=True)
 
 
-def file_sha256(path: str | Path) -> str:
-    """Hex sha256 of a file (a rerun trigger of external predictions)."""
-    return sha256_file(path)
-
-
 def import_predictions(
     path: str | Path, pairs_path: str | Path, out_path: str | Path, *, method: str
 ) -> pd.DataFrame:
@@ -196,7 +190,7 @@ def import_predictions(
         "fitness": [None] * n,
         "inlier_rmse": [None] * n,
         "n_correspondences": [None if c is None else len(c) for c in df["corr_src"]],
-        "diagnostics": [json.dumps({"source": str(path), "sha256": file_sha256(path)})] * n,
+        "diagnostics": [json.dumps({"source": str(path), "sha256": sha256_file(path)})] * n,
     }
     for k, v in defaults.items():
         if k not in df.columns:

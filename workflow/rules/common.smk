@@ -21,7 +21,7 @@ from mbesreg.config import (
     method_params,
     pair_splits,
 )
-from mbesreg.evaluate import file_sha256
+from mbesreg._atomic import sha256_file
 from mbesreg.methods import ADAPTERS, adapter_source_hash
 from mbesreg.pairs import index_step
 
@@ -238,7 +238,7 @@ def metrics_entries(wildcards):
     entries = metric_entries_with_shards(wildcards)
     for e in entries:
         if e.get("external"):
-            e["external_sha256"] = file_sha256(e["external"])
+            e["external_sha256"] = sha256_file(e["external"])
     return canonical(entries)
 
 
