@@ -58,9 +58,8 @@ class ZooError(ValueError):
 def _profile_arch(method: str, profile: str) -> dict:
     """The architecture ``profile`` gives ``method``, as a checkpoint records it.
 
-    The method's package answers through ``profile_arch(profile)`` when it has one (FCGF,
-    DGR: from the profile tables, without building a network), else by building the
-    network (``build_<method>(profile).arch``).
+    The method's package answers through its ``profile_arch(profile)``, from its profile
+    table, without building a network.
     """
     from importlib import import_module
 
@@ -70,10 +69,7 @@ def _profile_arch(method: str, profile: str) -> dict:
         raise ZooError(f"unknown learned method {method!r}")
     package = import_module(f"mbesreg.learned.{method}")
     try:
-        if hasattr(package, "profile_arch"):
-            arch = package.profile_arch(profile)
-        else:
-            arch = getattr(package, f"build_{method}")(profile).arch
+        arch = package.profile_arch(profile)
     except ValueError as e:
         raise ZooError(f"unknown {method} profile {profile!r}: {e}") from e
     return json.loads(json.dumps(arch))  # as a checkpoint stores it (lists, not tuples)

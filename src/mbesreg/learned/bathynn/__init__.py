@@ -12,6 +12,7 @@ from .network import (
     build_bathynn,
     count_parameters,
     model_from_arch,
+    profile_arch,
 )
 
 __all__ = [
@@ -20,4 +21,5 @@ __all__ = [
     "build_bathynn",
     "count_parameters",
     "model_from_arch",
+    "profile_arch",
 ]

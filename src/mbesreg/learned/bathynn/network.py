@@ -61,6 +61,7 @@ __all__ = [
     "build_bathynn",
     "count_parameters",
     "model_from_arch",
+    "profile_arch",
 ]
 
 #: Architecture of each profile (keyword arguments of :class:`BathyNN`).
@@ -356,6 +357,11 @@ def model_from_arch(arch: dict, profile: str = "custom") -> BathyNN:
     model = BathyNN(**arch)
     model.profile = profile
     return model
+
+
+def profile_arch(profile: str) -> dict:
+    """The ``arch`` dict of a BathyNN of ``profile`` (without building it)."""
+    return profile_arch_from(BATHYNN_PROFILES, profile, "BathyNN")
 
 
 def build_bathynn(profile: str = "tiny", **overrides) -> BathyNN:
