@@ -85,7 +85,12 @@ def test_method_parameter_type_is_checked():
 def test_unknown_adapter_is_named():
     raw = _raw()
     raw["methods"]["mine"] = {"adapter": "teaser"}
-    with pytest.raises(ConfigError, match=r"config key methods\.mine\.adapter: 'teaser'"):
+    with pytest.raises(
+        ConfigError, match=r"config key methods\.mine\.adapter: unknown adapter 'teaser'"
+    ):
+        check_config(validate_schema(raw))
+    raw["methods"]["mine"] = {"adapter": "not a module!"}
+    with pytest.raises(ConfigError, match=r"config key methods\.mine\.adapter: 'not a module!'"):
         validate_schema(raw)
 
 

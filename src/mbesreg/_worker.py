@@ -1,8 +1,11 @@
 """The worker process of :mod:`mbesreg.predict`: ``python -m mbesreg._worker FD``.
 
 It talks to its parent over a socket (file descriptor ``FD``, a
-``multiprocessing.connection.Connection``): first a setup message (adapter module, learned
-flag, params, threads, model path, device), answered ``("ready", None)`` or
+``multiprocessing.connection.Connection``): first a setup message (the adapter's
+``module:function``, how it gets a model (``"checkpoint"``: a built-in learned method's
+``load_model(model_path, params, device)``; ``"params"``: an external adapter's
+``load_model(params, device)``; ``None``: no model), params, threads, model path, device),
+answered ``("ready", None)`` or
 ``("fatal", message)``; then one task per pair, answered
 ``("ok", (MethodResult, runtime_s))`` or ``("error", (message, tb))``.
 A separate interpreter (not ``multiprocessing``'s spawn) so that it never re-imports the
@@ -19,19 +22,20 @@ from multiprocessing.connection import Connection
 
 
 def serve(conn: Connection) -> None:
-    from importlib import import_module
-
+    from .methods import load_adapter
     from .methods.base import MethodContext
 
-    module, learned, params, threads, model_path, device = conn.recv()
+    target, model_from, params, threads, model_path, device = conn.recv()
     try:
-        mod = import_module(module)
+        mod = load_adapter(target)
         model = None
-        if learned:
+        if model_from == "checkpoint":
             import torch
 
             torch.set_num_threads(threads)
             model = mod.load_model(model_path, params, device)
+        elif model_from == "params":
+            model = mod.load_model(params, device)
         conn.send(("ready", None))
     except Exception as e:  # report the load failure once, then stop
         conn.send(("fatal", f"{type(e).__name__}: {e}"))

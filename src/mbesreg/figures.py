@@ -400,10 +400,10 @@ def adapter_feature_function(
     """
     import functools
 
-    from .methods import ADAPTERS, MethodContext, get_adapter, resolve_params
+    from .methods import MethodContext, adapter_info, get_adapter, resolve_params
 
-    info = ADAPTERS.get(adapter)
-    if info is None or not info.feature_based:
+    info = adapter_info(adapter)
+    if not info.feature_based:
         return None
     fn = getattr(get_adapter(adapter), "features", None)
     if fn is None:

@@ -103,14 +103,23 @@ def compute_method_metrics(
     ``entries``: dicts with ``split``, ``overlap`` and the ``pairs``, ``clouds``,
     ``predictions`` and ``metrics`` paths of each level, and optionally its prediction
     ``shards`` (gathered into ``predictions`` first, in order) or, for an external method,
-    its ``external`` predictions file (checked and converted into ``predictions``). Each
+    its ``external`` predictions file (checked and converted into ``predictions``; with
+    ``external_format`` ``authors`` a folder of the authors' result files, matched through
+    the submaps ``manifest``: :func:`mbesreg.authors.import_authors_results`). Each
     level's metrics go to its ``metrics`` path, all of them (with the runtimes joined) to
     ``out_path``.
     """
     from .predict import gather_predictions
 
     for e in entries:
-        if e.get("external"):
+        if e.get("external_format") == "authors":
+            from .authors import import_authors_results
+
+            _, report = import_authors_results(
+                e["external"], e["pairs"], e["manifest"], e["predictions"], method=method
+            )
+            print(f"{method} {e['split']} {e['overlap']}: {report.summary()}", flush=True)
+        elif e.get("external"):
             from .evaluate import import_predictions
 
             import_predictions(e["external"], e["pairs"], e["predictions"], method=method)
@@ -169,16 +178,18 @@ def example_pair_figure(
     method's model is loaded on the CPU from ``model``).
     """
     from .figures import adapter_feature_function, write_example_pair_figure
-    from .methods import ADAPTERS, get_adapter
+    from .methods import adapter_info, get_adapter
 
     feature_fns = {}
     for m, spec in methods.items():
-        info = ADAPTERS[spec["adapter"]]
+        info = adapter_info(spec["adapter"])
         if not info.feature_based:
             continue
         model = None
         if info.learned:
             model = get_adapter(spec["adapter"]).load_model(spec["model"], spec["params"], "cpu")
+        elif info.loads_model:
+            model = get_adapter(spec["adapter"]).load_model(spec["params"], "cpu")
         fn = adapter_feature_function(spec["adapter"], spec["params"], model=model)
         if fn is not None:
             feature_fns[m] = fn

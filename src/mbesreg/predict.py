@@ -35,10 +35,16 @@ import pyarrow.parquet as pq
 from tqdm.auto import tqdm
 
 from ._atomic import atomic_file
-from .methods import ADAPTERS, protocol_success, resolve_params
+from .methods import adapter_import_root, adapter_info, protocol_success, resolve_params
 from .pairs import open_pairs
 
-__all__ = ["PREDICTION_COLUMNS", "PREDICTION_SCHEMA", "gather_predictions", "run_shard"]
+__all__ = [
+    "PREDICTION_COLUMNS",
+    "PREDICTION_SCHEMA",
+    "gather_predictions",
+    "prediction_row",
+    "run_shard",
+]
 
 PREDICTION_SCHEMA = pa.schema(
     [
@@ -80,15 +86,15 @@ def _fd_or_none(stream):
 class _Worker:
     """A worker interpreter (see :mod:`mbesreg._worker`) and its connection."""
 
-    def __init__(self, adapter, module, learned, params, threads, model_path, device, timeout_s):
+    def __init__(self, adapter, target, model_from, params, threads, model_path, device,
+                 timeout_s, import_root=None):  # fmt: skip
         parent_sock, child_sock = socket.socketpair()
         env = dict(os.environ)
         for k in _THREAD_VARS:
             env[k] = str(threads)
         src_dir = str(Path(__file__).resolve().parents[1])
-        env["PYTHONPATH"] = os.pathsep.join(
-            [src_dir, *([env["PYTHONPATH"]] if env.get("PYTHONPATH") else [])]
-        )
+        paths = [src_dir, import_root, env.get("PYTHONPATH")]
+        env["PYTHONPATH"] = os.pathsep.join(p for p in paths if p)
         fd = child_sock.fileno()
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "mbesreg._worker", str(fd)],
@@ -102,7 +108,7 @@ class _Worker:
         child_sock.close()
         self.parent = Connection(parent_sock.detach())
         self.parent.send(
-            (module, learned, params, threads, str(model_path) if model_path else None, device)
+            (target, model_from, params, threads, str(model_path) if model_path else None, device)
         )
         # importing Open3D / torch and loading a model take a while: allow a generous start
         if not self.parent.poll(max(120.0, timeout_s)):
@@ -144,24 +150,33 @@ class _Worker:
         self.parent.close()
 
 
-def _row(pair_id, method, adapter, threads, T, status, runtime, res=None, baseline=False):
-    row = {
+def prediction_row(pair_id: str, T, *, method: str, adapter: str, threads: int, status: str,
+                   success: bool = False, runtime_s: float | None = None,
+                   diagnostics: str = "{}") -> dict:  # fmt: skip
+    """One row of a predictions file without correspondences or library diagnostics
+    (``T`` 4 x 4; ``diagnostics`` a JSON string; ``runtime_s`` None -> NaN)."""
+    return {
         "pair_id": pair_id,
         "T_ref_src_pred": np.asarray(T, dtype=np.float64).reshape(16).tolist(),
-        "success": False,
+        "success": bool(success),
         "status": status,
-        "runtime_s": float(runtime) if runtime is not None else float("nan"),
+        "runtime_s": float(runtime_s) if runtime_s is not None else float("nan"),
         "iterations": None,
         "fitness": None,
         "inlier_rmse": None,
         "corr_src": None,
         "corr_ref": None,
         "n_correspondences": None,
-        "diagnostics": "{}",
+        "diagnostics": diagnostics,
         "method": method,
         "adapter": adapter,
         "threads": int(threads),
     }
+
+
+def _row(pair_id, method, adapter, threads, T, status, runtime, res=None, baseline=False):
+    row = prediction_row(pair_id, T, method=method, adapter=adapter, threads=threads,
+                         status=status, runtime_s=runtime)  # fmt: skip
     if res is not None:
         row["success"] = protocol_success(res.T_ref_src_pred, baseline=baseline)
         row["iterations"] = res.iterations
@@ -207,10 +222,15 @@ def run_shard(
     ``adapter_module`` runs another module in place of the registered adapter's (the tests
     use it to exercise failures); everything else about the adapter stays as registered.
     """
-    info = ADAPTERS.get(adapter)
-    if info is None:
-        raise ValueError(f"method {method!r}: unknown adapter {adapter!r}")
+    try:
+        info = adapter_info(adapter)
+    except ValueError as e:
+        raise ValueError(f"method {method!r}: {e}") from e
     params = resolve_params(adapter, params)
+    target = info.target
+    if adapter_module:
+        target = adapter_module if ":" in adapter_module else f"{adapter_module}:register"
+    model_from = "checkpoint" if info.learned else ("params" if info.loads_model else None)
     data = open_pairs(pairs_path, clouds_path)
     rows_idx = shard_rows(len(data), shard, shard_size)
     rows = []
@@ -224,13 +244,14 @@ def run_shard(
             if worker is None:
                 worker = _Worker(
                     adapter,
-                    adapter_module or info.module,
-                    info.learned,
+                    target,
+                    model_from,
                     params,
                     threads,
                     model_path,
                     device,
                     pair_timeout_s,
+                    adapter_import_root(adapter),
                 )
             worker.parent.send((src, ref, T_gt, pair_seed(pair_id, method), pair_id))
             t0 = time.perf_counter()

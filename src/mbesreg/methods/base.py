@@ -1,18 +1,42 @@
 """The adapter interface every registration method implements (protocol section 4).
 
-An adapter is a module under :mod:`mbesreg.methods` with a ``register`` function::
+This is a public API, version :data:`API_VERSION`; an external adapter may declare the
+version it is written for as ``MBESREG_API = 1`` (checked when the workflow is parsed). An
+adapter is a module (ours under :mod:`mbesreg.methods`, or any importable module: see
+:mod:`mbesreg.methods` for how the config names it) with::
 
     def register(points_src, points_ref, params, *, threads=1, context=None) -> MethodResult
 
-``points_src`` and ``points_ref`` are (N, 3) float arrays in the pair frame (metres); the
+``points_src`` and ``points_ref`` are (N, 3) float32 arrays in the pair frame (metres); the
 returned ``T_ref_src_pred`` maps source points onto the reference. Every adapter starts
 from identity and sees only the two clouds, its parameters and the thread count; the
-``context`` carries what a few adapters legitimately need besides (the ground truth for the
-``gt`` baseline only, a trained model for the learned methods).
+``context`` (:class:`MethodContext`) carries what a few adapters legitimately need besides
+(the ground truth for the ``gt`` baseline only, a loaded model for learned methods, a
+per-pair seed). ``module:function`` in the config calls another function of the same
+signature.
 
-``success`` is not decided by the adapter: the runner applies the protocol's rule (a
-returned transform equal to identity, by ``numpy.allclose``, is a failure; baselines always
-succeed) and keeps the adapter's own signal in ``status``.
+Optional module attributes:
+
+* ``DEFAULTS``: a dict of every parameter and its default; the config's ``params`` override
+  it and unknown keys are an error (a function named by ``module:function`` may carry its
+  own ``DEFAULTS`` attribute).
+* ``check_params(params)``: raise ``ValueError`` to reject resolved parameters; called when
+  the workflow is parsed.
+* ``FEATURE_BASED = True``: ``register`` returns feature correspondences (``corr_src`` /
+  ``corr_ref``) or per-point ``features_src`` / ``features_ref``; IR and FMR are scored.
+  A ``features(points, params, context) -> (N, D)`` function is used for the example
+  figure's t-SNE panel.
+* ``BASELINE = True``: success is true by definition (as for ``null``).
+* ``LEARNED = True`` with ``load_model(params, device)``: called once per worker process
+  (``device`` is ``benchmark.device``); its value reaches ``register`` as
+  ``context.model``. Our training rules train only the built-in learned methods.
+
+Each pair runs in a worker process with the pair timeout of the config; an exception
+becomes a failed row with its message, and the run goes on. ``success`` is not decided by
+the adapter: the runner applies the protocol's rule (a returned transform equal to
+identity, by ``numpy.allclose``, is a failure; baselines always succeed) and keeps the
+adapter's own signal in ``status``. Runtime is timed around ``register`` only; mutual
+nearest neighbours of returned features are computed outside the timed call.
 """
 
 from __future__ import annotations
@@ -22,7 +46,11 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["MethodContext", "MethodResult", "protocol_success"]
+__all__ = ["API_VERSION", "MethodContext", "MethodResult", "protocol_success"]
+
+#: Version of the adapter interface described above (an integer; a change that breaks
+#: existing adapters raises it).
+API_VERSION = 1
 
 
 @dataclass
