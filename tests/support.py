@@ -3,7 +3,14 @@
 from __future__ import annotations
 
 import os
+import zipfile
 from pathlib import Path
+
+import numpy as np
+
+from mbesreg.authors import AUTHORS_FLIP
+from mbesreg.geometry import invert_transform, make_transform, rot_z
+from mbesreg.io.dotson import PATCH_FOLDER
 
 ROOT = Path(__file__).resolve().parents[1]
 #: The shared real sonar files (configurable: MBESREG_REAL_MBES).
@@ -27,3 +34,50 @@ def real_file(name: str) -> Path:
     if not path.is_file():
         pytest.skip(f"real MBES file not found: {path} (set MBESREG_REAL_MBES)")
     return path
+
+
+# --- the authors' result files (mbesreg.authors) ---------------------------------------------
+#: Where the authors' dataset sat on their machine (their result files hold full paths).
+AUTHORS_ROOT = "/data/nbp22-mission2-dotson-east"
+
+
+#: The known error of every written prediction, in OUR frame: 2 deg yaw and a 1 m shift.
+E_AUTHORS_OURS = make_transform(rot_z(np.radians(2.0)), [0.6, 0.0, 0.8])
+
+
+def patch_path(split, i):
+    """The full path of a patch file as the authors' results store it."""
+    return f"{AUTHORS_ROOT}/{split}/{PATCH_FOLDER}/{i}.npz"
+
+
+def authors_pair(idx, src, ref, success, rng, split="test"):
+    """One pair dict as ``update_results`` stores it: 1-element path lists, float32 3x4 gt."""
+    yaw = rng.uniform(0.0, np.radians(10.0))
+    t = np.array([rng.uniform(-40, 40), rng.uniform(-40, 40), rng.uniform(-2, 2)])
+    T_gt = invert_transform(make_transform(rot_z(yaw), t))[:3].astype(np.float32)
+    T_gt4 = np.vstack([T_gt.astype(np.float64), [0, 0, 0, 1]])
+    # E in their frame, times their gt
+    T_pred = AUTHORS_FLIP @ E_AUTHORS_OURS @ AUTHORS_FLIP @ T_gt4
+    return {
+        "idx": idx,
+        "src_idx": [patch_path(split, src)],
+        "ref_idx": [patch_path(split, ref)],
+        "points_src": rng.normal(size=(10, 3)).astype(np.float32),
+        "points_ref": rng.normal(size=(10, 3)).astype(np.float32),
+        "transform_gt": T_gt,
+        "transform_gt_rot": T_gt[:, :3],
+        "transform_gt_trans": T_gt[:, 3:],
+        "transform_pred": T_pred,
+        "success": success,
+        "feat_src_points": rng.normal(size=(10, 3)).astype(np.float32),
+    }
+
+
+def save_results(path, results, config=None):
+    """Exactly the authors' save_results_to_file: ``np.savez(path, results=..., config=...,
+    allow_pickle=True)``. Their numpy (1.x) took ``allow_pickle`` for one more array; numpy
+    2.x takes it as its own keyword, so the spurious entry is appended here as theirs has it.
+    """
+    np.savez(path, results=results, config=config or {"method": "fpfh"}, allow_pickle=True)
+    with zipfile.ZipFile(path, mode="a") as zf, zf.open("allow_pickle.npy", "w") as f:
+        np.lib.format.write_array(f, np.asanyarray(True), allow_pickle=True)

@@ -16,6 +16,8 @@ Examples::
     mbesreg zoo update --from results/train-cpu/models --zoo models
     mbesreg zoo check
     mbesreg evaluate my_method.parquet --pairs results/dotson-sim/pairs/test/overlap~0.6 --json
+    mbesreg import-results fpfh/ --pairs $PAIRS --submaps $SUBMAPS --method fpfh --out fpfh.parquet
+    mbesreg export-pairs results/dotson-sim/pairs/test/overlap~0.6 --out export/test-0.6
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from . import __version__
+from ._cli_interop import add_export_pairs, add_import_results, run_export_pairs, run_import_results
 from .io import FORMATS, FileInfo, PingBlock, Reader, ReaderError, detect_format
 
 __all__ = ["COMMANDS", "Command", "CommandError", "build_parser", "main"]
@@ -384,6 +387,8 @@ COMMANDS: dict[str, Command] = {
         _add_evaluate,
         _run_evaluate,
     ),
+    "import-results": Command("import authors' results", add_import_results, run_import_results),
+    "export-pairs": Command("export pairs (npz, authors)", add_export_pairs, run_export_pairs),
 }
 
 

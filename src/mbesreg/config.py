@@ -15,7 +15,7 @@ from pathlib import Path
 
 import yaml
 
-from .methods import ADAPTERS, resolve_params
+from .methods import AdapterError, adapter_info, check_adapter_params, resolve_params
 from .submaps import n_submaps_for
 
 __all__ = [
@@ -77,12 +77,12 @@ def method_params(config: dict, method: str) -> dict:
 
 def learned_methods(config: dict) -> list[str]:
     """Configured methods whose adapter is a learned one."""
-    return [m for m, s in config.get("methods", {}).items() if ADAPTERS[s["adapter"]].learned]
+    return [m for m, s in config.get("methods", {}).items() if adapter_info(s["adapter"]).learned]
 
 
 def external_methods(config: dict) -> list[str]:
     """Configured methods whose predictions come from files (``adapter: external``)."""
-    return [m for m, s in config.get("methods", {}).items() if ADAPTERS[s["adapter"]].external]
+    return [m for m, s in config.get("methods", {}).items() if adapter_info(s["adapter"]).external]
 
 
 def external_prediction_files(config: dict, method: str) -> dict[tuple[str, str], str]:
@@ -136,10 +136,19 @@ def _check_type(method: str, key: str, value, default) -> None:
 
 def _check_external(config: dict, name: str, spec: dict, external: bool) -> None:
     key = f"config key methods.{name}.predictions"
+    fmt = spec.get("format", "auto")
     if not external:
         if spec.get("predictions"):
             raise ConfigError(f"{key}: only adapter external takes prediction files")
+        if fmt != "auto":
+            raise ConfigError(f"config key methods.{name}.format: only for adapter external")
         return
+    if fmt == "authors" and config["survey"]["source"] != "dotson":
+        raise ConfigError(
+            f"config key methods.{name}.format: the authors' result files name DotsonEast "
+            f"patches; format authors needs survey.source dotson (got "
+            f"{config['survey']['source']!r})"
+        )
     pattern = spec.get("predictions")
     if not pattern:
         raise ConfigError(f"{key}: adapter external needs a path pattern of its predictions")
@@ -150,7 +159,8 @@ def _check_external(config: dict, name: str, spec: dict, external: bool) -> None
         files = external_prediction_files(config, name)
     except (KeyError, IndexError, ValueError) as e:
         raise ConfigError(f"{key}: bad pattern {pattern!r} ({e})") from e
-    missing = [f"{f} ({s}, {r})" for (s, r), f in files.items() if not Path(f).is_file()]
+    exists = Path.exists if fmt == "authors" else Path.is_file
+    missing = [f"{f} ({s}, {r})" for (s, r), f in files.items() if not exists(Path(f))]
     if missing:
         raise ConfigError(f"{key}: prediction file(s) not found: {', '.join(missing[:3])}")
 
@@ -163,13 +173,20 @@ def check_config(config: dict) -> dict:
     for name, spec in methods.items():
         adapter = spec["adapter"]
         try:
-            resolve_params(adapter, spec.get("params"))
+            info = adapter_info(adapter)
+        except AdapterError as e:
+            raise ConfigError(f"config key methods.{name}.adapter: {e}") from e
+        try:
+            params = resolve_params(adapter, spec.get("params"))
         except ValueError as e:
             raise ConfigError(f"config key methods.{name}.params: {e}") from e
         defaults = resolve_params(adapter, {})
         for k, v in (spec.get("params") or {}).items():
             _check_type(name, k, v, defaults[k])
-        info = ADAPTERS[adapter]
+        try:
+            check_adapter_params(adapter, params)
+        except AdapterError as e:
+            raise ConfigError(f"config key methods.{name}.params: {e}") from e
         _check_external(config, name, spec, info.external)
         if not info.learned:
             for key in ("weights", "features_from"):

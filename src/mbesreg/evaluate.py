@@ -37,6 +37,7 @@ __all__ = [
     "PredictionsError",
     "evaluate_file",
     "import_predictions",
+    "predictions_sha256",
     "read_predictions",
 ]
 
@@ -139,6 +140,20 @@ def _matrices(path: Path, df: pd.DataFrame) -> np.ndarray:
             f"within {ROTATION_TOLERANCE:g}, last row 0 0 0 1) for pair(s) {_first(ids[~rigid])}"
         )
     return T
+
+
+def predictions_sha256(path: str | Path) -> str:
+    """sha256 of a predictions file, or of a folder of them (every file below it, by
+    relative path and content, in sorted order): the metrics jobs' rerun trigger."""
+    import hashlib
+
+    path = Path(path)
+    if not path.is_dir():
+        return sha256_file(path)
+    h = hashlib.sha256()
+    for f in sorted(p for p in path.rglob("*") if p.is_file()):
+        h.update(f"{f.relative_to(path).as_posix()}\0{sha256_file(f)}\0".encode())
+    return h.hexdigest()
 
 
 def read_predictions(path: str | Path, pair_ids) -> pd.DataFrame:

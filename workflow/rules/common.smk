@@ -21,8 +21,8 @@ from mbesreg.config import (
     method_params,
     pair_splits,
 )
-from mbesreg._atomic import sha256_file
-from mbesreg.methods import ADAPTERS, adapter_source_hash
+from mbesreg.evaluate import predictions_sha256
+from mbesreg.methods import adapter_source_hash
 from mbesreg.pairs import index_step
 
 validate(config, schema="../schemas/config.schema.yaml")
@@ -212,10 +212,14 @@ def metric_entries_with_shards(wildcards):
         if wildcards.method in EXTERNAL
         else None
     )
+    fmt = config["methods"][wildcards.method].get("format", "auto")
     for e in entries:
         if files is not None:
             e["shards"] = []
             e["external"] = files[(e["split"], e["overlap"])]
+            e["external_format"] = fmt
+            if fmt == "authors":
+                e["manifest"] = f"results/{wildcards.survey}/submaps/manifest.parquet"
         else:
             e["shards"] = prediction_shards(wildcards.survey, wildcards.method, e["split"],
                                             e["overlap"])  # fmt: skip
@@ -229,6 +233,7 @@ def metrics_inputs(wildcards):
         "clouds": [e["clouds"] for e in entries],
         "shards": [s for e in entries for s in e["shards"]],
         "external": [e["external"] for e in entries if e.get("external")],
+        "manifest": sorted({e["manifest"] for e in entries if e.get("manifest")}),
     }
 
 
@@ -238,7 +243,7 @@ def metrics_entries(wildcards):
     entries = metric_entries_with_shards(wildcards)
     for e in entries:
         if e.get("external"):
-            e["external_sha256"] = sha256_file(e["external"])
+            e["external_sha256"] = predictions_sha256(e["external"])
     return canonical(entries)
 
 

@@ -44,9 +44,12 @@ $defs:
     properties:
       adapter:
         type: string
-        enum: ["null", gt, icp, gicp, gicp_small, fpfh, fpfh_4dof, fcgf, dgr, predator, bathynn,
-               external]
-        description: adapter module under mbesreg.methods
+        pattern: "^[A-Za-z_][A-Za-z0-9_]*([.][A-Za-z_][A-Za-z0-9_]*)*(:[A-Za-z_][A-Za-z0-9_]*)?$"
+        description: >
+          a built-in adapter ("null", gt, icp, gicp, gicp_small, fpfh, fpfh_4dof, fcgf, dgr,
+          predator, bathynn, external), the name of an entry point in the group
+          mbesreg.methods, or an importable module path (pkg.module or pkg.module:function)
+          implementing the adapter API of mbesreg.methods.base (checked by mbesreg.config)
       params:
         type: object
         default: {}
@@ -78,6 +81,14 @@ $defs:
           adapter external: path pattern of the method's prediction files over {split} and
           {overlap} (e.g. preds/{split}/{overlap}.parquet; parquet in the predictions schema
           with pair_id and T_ref_src_pred, CSV with pair_id and t00 .. t33, or npz)
+      format:
+        type: string
+        enum: [auto, authors]
+        default: auto
+        description: >
+          adapter external: auto (by the file suffix: parquet, csv, npz) or authors (each
+          predictions path is a folder of the authors' pairs_*_res.npz result files, matched
+          to our pairs by patch index; survey.source dotson only; see mbesreg.authors)
       features_from:
         type: [string, "null"]
         default: null
