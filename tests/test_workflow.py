@@ -8,6 +8,7 @@ slowest test of the suite (about 2 minutes on 2 cores) and part of the default r
 from __future__ import annotations
 
 import json
+import os
 import re
 import shutil
 import subprocess
@@ -26,9 +27,9 @@ SNAKEFILE = str(ROOT / "Snakefile")
 TINY = ROOT / "config" / "tiny.yaml"
 
 
-def _snakemake(*args, cwd=ROOT, check=True):
+def _snakemake(*args, cwd=ROOT, check=True, env=None):
     p = subprocess.run([*SNAKEMAKE, *args], cwd=cwd, capture_output=True, text=True,
-                       check=False)  # fmt: skip
+                       check=False, env=env)  # fmt: skip
     if check and p.returncode != 0:
         raise AssertionError(f"snakemake {' '.join(args)} failed:\n{p.stdout}\n{p.stderr}")
     return p
@@ -244,3 +245,46 @@ def test_external_predictions_join_the_tables(tiny_run, tmp_path):
     df.to_csv(f, index=False)
     jobs = _job_counts(_snakemake(*args, "-n").stdout)
     assert jobs["metrics"] == 1 and "predict_shard" not in jobs
+
+
+def test_example_method_package_joins_the_benchmark(tiny_run, tmp_path):
+    # the worked example as a user runs it: pip-install examples/grid-gicp (here into a
+    # target folder on PYTHONPATH, so the test environment stays as it was), then add it
+    # to the tiny benchmark by its entry point's name with the example's config
+    src = tmp_path / "grid-gicp"
+    shutil.copytree(ROOT / "examples" / "grid-gicp", src)
+    site = tmp_path / "site"
+    subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps",
+                    "--no-build-isolation", "--target", str(site), str(src)],
+                   check=True, capture_output=True)  # fmt: skip
+    assert (site / "grid_gicp.py").is_file()
+    env = {**os.environ, "PYTHONPATH": str(site)}
+    work = tmp_path / "run"
+    shutil.copytree(tiny_run, work, symlinks=True)
+    extra = src / "tiny-with-grid-gicp.yaml"
+    args = ("-s", SNAKEFILE, "-d", str(work), "--cores", "2", "--configfile",
+            str(work / "tiny.yaml"), str(extra))  # fmt: skip
+    jobs = _job_counts(_snakemake(*args, "-n", env=env).stdout)
+    n_levels = 3
+    assert jobs["predict_shard"] == n_levels and jobs["metrics"] == 1  # one job per method
+    assert "train_model" not in jobs
+    _snakemake(*args, env=env)
+    res = work / "results" / "tiny-sim"
+    pred = pd.read_parquet(res / "predictions" / "grid_gicp" / "test" / "overlap~1.0.parquet")
+    assert set(pred["adapter"]) == {"grid_gicp"} and (pred["runtime_s"] > 0).all()
+    summary = read_summary(res / "tables" / "summary.csv").set_index(["method", "overlap"])
+    assert summary.loc[("grid_gicp", 1.0), "recall_all"] >= 0.5
+    assert summary.loc[("grid_gicp", 1.0), "n_pairs"] == summary.loc[("gicp", 1.0), "n_pairs"]
+    assert "grid_gicp" in (res / "tables" / "summary.md").read_text()
+    assert _job_counts(_snakemake(*args, "-n", env=env).stdout) == {}
+    # editing the installed adapter's source reruns its predictions, and only those
+    (site / "grid_gicp.py").write_text((site / "grid_gicp.py").read_text() + "\n# edited\n")
+    jobs = _job_counts(_snakemake(*args, "-n", env=env).stdout)
+    assert jobs["predict_shard"] == n_levels and "train_model" not in jobs
+    # a parameter it does not have fails at parse time, naming method, adapter and key
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("methods:\n  grid_gicp: {adapter: grid_gicp, params: {yaw_stp_deg: 1.0}}\n")
+    p = _snakemake(*args[:-1], str(bad), "-n", env=env, check=False)
+    assert p.returncode != 0
+    assert "config key methods.grid_gicp.params: adapter 'grid_gicp' has no parameter(s) " \
+           "yaw_stp_deg" in p.stdout + p.stderr  # fmt: skip
