@@ -167,3 +167,27 @@ def test_mutual_nearest_neighbours_of_repeated_descriptors():
     plain_src, plain_ref = mutual_nearest_neighbours(f_src, f_ref, dedupe=False)
     np.testing.assert_array_equal(plain_ref, want_ref)
     np.testing.assert_array_equal(plain_src, want_src)
+
+
+@pytest.mark.parametrize("scale", [1e-3, 1.0, 300.0])
+def test_nearest_rows_matches_exhaustive_search_with_ties(scale):
+    # float32 first, float64 where it cannot decide: the result is the exhaustive float64
+    # search's, lowest index on ties, at descriptor scales from normalised to FPFH's
+    from mbesreg.metrics.features import _nearest_rows
+
+    rng = np.random.default_rng(7)
+    x = rng.normal(size=(500, 33)) * scale
+    y = rng.normal(size=(700, 33)) * scale
+    y[10] = y[20]  # an exact tie in the data
+    x[5] = y[20]  # a query on that tie: index 10 wins
+    x[6] = y[300] * (1 + 1e-12)  # closer than float32 can resolve
+    x[7] = (y[40] + y[41]) / 2  # nearly equidistant from two rows
+    expect = ((x[:, None, :] - y[None, :, :]) ** 2).sum(-1).argmin(axis=1)
+    got = _nearest_rows(x, y, 64)
+    np.testing.assert_array_equal(got, expect)
+    assert got[5] == 10 and got[6] == 300
+    # many exact ties (exact where the values are: integers times a power of two)
+    grid_x = rng.integers(0, 3, size=(400, 8)) * 2.0 ** np.round(np.log2(scale))
+    grid_y = rng.integers(0, 3, size=(450, 8)) * 2.0 ** np.round(np.log2(scale))
+    expect = ((grid_x[:, None] - grid_y[None]) ** 2).sum(-1).argmin(axis=1)
+    np.testing.assert_array_equal(_nearest_rows(grid_x, grid_y, 100), expect)

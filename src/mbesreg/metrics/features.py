@@ -69,15 +69,37 @@ def feature_sweep_columns() -> list[str]:
 
 
 def _nearest_rows(queries: np.ndarray, data: np.ndarray, chunk: int) -> np.ndarray:
-    """Index of each query row's nearest data row (L2), exact, by blocks of BLAS products."""
+    """Index of each query row's nearest data row (L2), exact, by blocks of BLAS products.
+
+    The squared distances (up to the per-query constant ``|q|^2``, which the argmin
+    ignores) are first computed in float32; every data row within twice float32's error
+    bound of a query's float32 minimum is a candidate, so the float64 minimum is among
+    them. A query with one candidate takes it; the others are decided in float64 over
+    their candidates, ties going to the lowest index.
+    """
+    d_dim = queries.shape[1]
     n_data = (data * data).sum(axis=1)
-    minus_2_data_t = -2.0 * data.T
+    n_data32 = n_data.astype(np.float32)
+    minus_2_data_t32 = (-2.0 * data.T).astype(np.float32)
+    q_norm = np.sqrt((queries * queries).sum(axis=1))
+    b_max = float(np.sqrt(n_data.max()))
+    # |float32 - exact| <= (D + 2) u (|b|^2 + 2 |q| |b|), u = 2^-24; x 8 for safety
+    tol = (8.0 * (d_dim + 2) * 2.0**-24) * (b_max * b_max + 2.0 * q_norm * b_max)
     out = np.empty(len(queries), dtype=np.int64)
     for a in range(0, len(queries), chunk):
-        # squared distances up to the per-query constant |q|^2, which argmin ignores
-        d = queries[a : a + chunk] @ minus_2_data_t
-        d += n_data
-        out[a : a + chunk] = np.argmin(d, axis=1)
+        q = queries[a : a + chunk]
+        d = q.astype(np.float32) @ minus_2_data_t32
+        d += n_data32
+        best = np.argmin(d, axis=1)
+        near = d <= (d[np.arange(len(q)), best] + tol[a : a + chunk])[:, None]
+        out[a : a + chunk] = best
+        many = np.flatnonzero(near.sum(axis=1) > 1)
+        if len(many):
+            r, c = np.nonzero(near[many])
+            exact = n_data[c] - 2.0 * np.einsum("ij,ij->i", q[many[r]], data[c])
+            order = np.lexsort((c, exact, r))
+            first = order[np.r_[True, r[order][1:] != r[order][:-1]]]
+            out[a + many[r[first]]] = c[first]
     return out
 
 
@@ -94,15 +116,16 @@ def mutual_nearest_neighbours(
     features_ref: np.ndarray,
     *,
     workers: int = 1,
-    chunk: int = 2048,
+    chunk: int = 256,
     dedupe: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Mutual nearest neighbours in feature space (L2), the methods' correspondences.
 
     For each reference descriptor i, j is its nearest source descriptor; the pair is kept if i
     is in turn j's nearest reference descriptor (the authors' rule; no ratio test, no
-    threshold). Exact brute force in float64 by blocks of matrix products (7000 x 7000
-    33-D descriptors take ~0.5 s on one core; a k-d tree needs ~2 s in that dimension); ties between
+    threshold). Exact brute force by blocks of matrix products, float32 first with a float64
+    decision where float32 cannot separate candidates (7000 x 7000 32-D descriptors take
+    ~0.15 s on one core; a k-d tree needs ~2 s in that dimension); ties between
     equidistant descriptors go to the lowest index. Low-dimensional inputs (D <= 4) use a
     k-d tree instead.
 
@@ -117,7 +140,8 @@ def mutual_nearest_neighbours(
         features_ref: (M, D) reference descriptors.
         workers: threads of the k-d tree path (scipy's ``workers``); the matrix products use
             the BLAS threads.
-        chunk: rows per block of the brute-force path (memory: chunk x N float64).
+        chunk: rows per block of the brute-force path (memory: chunk x N float32; small
+            blocks stay in cache and avoid the page faults of a large first block).
         dedupe: match repeated descriptors once (same result; ``False`` matches every row).
 
     Returns:
