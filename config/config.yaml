@@ -91,8 +91,11 @@ pairs:
 benchmark:
   # Splits the methods are evaluated on.
   splits: [test]
-  # Pairs per prediction job (jobs run in parallel over --cores).
-  shard_size: 10
+  # Pairs per prediction job: the evaluated levels' pairs are laid end to end and cut every
+  # shard_size pairs (jobs run in parallel over --cores). Each job starts a worker
+  # process (and loads a learned model) once, so few large shards cost less; 20 gives
+  # every method two jobs on the 40 default test pairs.
+  shard_size: 20
   # A pair running longer is stopped and recorded as "timeout".
   pair_timeout_s: 300
   # Learned methods: auto (CUDA when available), cpu or cuda.

@@ -13,7 +13,9 @@ from mbesreg.predict import (
     PREDICTION_COLUMNS,
     PREDICTION_SCHEMA,
     gather_predictions,
+    run_pairs,
     run_shard,
+    shard_blocks,
     shard_rows,
 )
 
@@ -146,4 +148,38 @@ def test_unknown_adapter_and_parameter(small_survey, tmp_path):
     with pytest.raises(ValueError, match="has no parameter"):
         run_shard(pairs, clouds, tmp_path / "x.parquet", method="m", adapter="gicp",
                   params={"iterations": 3}, shard=0, shard_size=1, progress=False)  # fmt: skip
+    assert not (tmp_path / "x.parquet").exists()
+
+
+def test_shard_blocks_lay_the_levels_end_to_end():
+    assert shard_blocks([2, 4, 6], 0, 10) == [(0, 0, 2), (1, 0, 4), (2, 0, 4)]
+    assert shard_blocks([2, 4, 6], 1, 10) == [(2, 4, 6)]
+    assert shard_blocks([3, 0, 5], 0, 3) == [(0, 0, 3)]
+    assert shard_blocks([3, 0, 5], 1, 3) == [(2, 0, 3)]
+    assert shard_blocks([0], 0, 10) == []
+    with pytest.raises(ValueError, match="shard 2 is past the last pair"):
+        shard_blocks([2, 4, 6], 2, 10)
+
+
+def test_a_shard_spanning_two_levels_is_gathered_per_level(small_survey, tmp_path):
+    levels = [small_survey.pairs("test", r) for r in (0.8, 1.0)]
+    ids = [pd.read_parquet(p)["pair_id"].tolist() for p, _ in levels]
+    # shard 0: the whole first level and 3 pairs of the second; shard 1: the rest
+    size = len(ids[0]) + 3
+    shards = []
+    for k in range(2):
+        blocks = [(*levels[i], a, b) for i, a, b in shard_blocks(map(len, ids), k, size)]
+        out = tmp_path / f"shard~{k}.parquet"
+        run_pairs(blocks, out, method="gt", adapter="gt", params={}, progress=False)
+        shards.append(out)
+    first = pd.read_parquet(shards[0])
+    assert first["pair_id"].tolist() == ids[0] + ids[1][:3]
+    for (pairs, _), want in zip(levels, ids, strict=True):
+        got = gather_predictions(shards, tmp_path / "level.parquet", want)
+        assert got["pair_id"].tolist() == want
+        truth = pd.read_parquet(pairs)["T_ref_src_gt"]
+        for t, g in zip(truth, got["T_ref_src_pred"], strict=True):
+            assert np.array_equal(np.asarray(t), np.asarray(g))
+    with pytest.raises(ValueError, match="have no rows for pair"):
+        gather_predictions(shards[:1], tmp_path / "x.parquet", ids[1])
     assert not (tmp_path / "x.parquet").exists()

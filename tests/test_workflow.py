@@ -25,6 +25,9 @@ from mbesreg.tables import read_summary
 SNAKEMAKE = [sys.executable, "-m", "snakemake"]
 SNAKEFILE = str(ROOT / "Snakefile")
 TINY = ROOT / "config" / "tiny.yaml"
+#: Prediction shards per method in the tiny run: 2 + 4 + 6 = 12 test pairs laid end to end
+#: over the three levels, cut every 10 pairs (benchmark.shard_size).
+N_SHARDS = 2
 
 
 def _snakemake(*args, cwd=ROOT, check=True, env=None):
@@ -116,7 +119,7 @@ def test_tiny_run_outputs(tiny_run):
         assert (res / "tables" / f"summary.{ext}").is_file()
     assert (tiny_run / "logs" / "summary" / "tiny-sim.log").is_file()
     # the shards are temporary: only the gathered predictions remain
-    assert not list(res.glob("predictions/*/test/overlap~*/shard~*.parquet"))
+    assert not list(res.glob("predictions/*/shards/shard~*.parquet"))
 
 
 def test_tiny_run_summary_values(tiny_run):
@@ -169,7 +172,7 @@ def test_changing_one_method_reruns_only_that_method(tiny_run):
     p = _snakemake("-s", SNAKEFILE, "-d", str(tiny_run), "-n", "--cores", "2",
                    "--configfile", str(changed))  # fmt: skip
     jobs = _job_counts(p.stdout)
-    assert jobs["predict_shard"] == 3
+    assert jobs["predict_shard"] == N_SHARDS
     assert jobs["metrics"] == 1
     assert jobs["summary"] == 1
     assert jobs["summary_figure"] == 3
@@ -177,7 +180,7 @@ def test_changing_one_method_reruns_only_that_method(tiny_run):
     for rule in ("simulate_survey", "build_cube", "submaps", "pairs", "train_model",
                  "trajectory_figure"):  # fmt: skip
         assert rule not in jobs
-    shards = re.findall(r"predictions/(\w+)/test/overlap~[\d.]+/shard~0\.parquet", p.stdout)
+    shards = re.findall(r"predictions/(\w+)/shards/shard~\d+\.parquet", p.stdout)
     assert set(shards) == {"gicp"}
 
 
@@ -186,10 +189,10 @@ def test_forcing_one_method_by_target(tiny_run):
                    "--configfile", str(tiny_run / "tiny.yaml"), "--forcerun", "predict_shard",
                    "--", "results/tiny-sim/metrics/fpfh.parquet")  # fmt: skip
     jobs = _job_counts(p.stdout)
-    assert jobs["predict_shard"] == 3
+    assert jobs["predict_shard"] == N_SHARDS
     assert jobs["metrics"] == 1
     assert "summary" not in jobs
-    shards = re.findall(r"predictions/(\w+)/test/overlap~[\d.]+/shard~0\.parquet", p.stdout)
+    shards = re.findall(r"predictions/(\w+)/shards/shard~\d+\.parquet", p.stdout)
     assert set(shards) == {"fpfh"}
 
 
@@ -265,8 +268,7 @@ def test_example_method_package_joins_the_benchmark(tiny_run, tmp_path):
     args = ("-s", SNAKEFILE, "-d", str(work), "--cores", "2", "--configfile",
             str(work / "tiny.yaml"), str(extra))  # fmt: skip
     jobs = _job_counts(_snakemake(*args, "-n", env=env).stdout)
-    n_levels = 3
-    assert jobs["predict_shard"] == n_levels and jobs["metrics"] == 1  # one job per method
+    assert jobs["predict_shard"] == N_SHARDS and jobs["metrics"] == 1
     assert "train_model" not in jobs
     _snakemake(*args, env=env)
     res = work / "results" / "tiny-sim"
@@ -280,7 +282,7 @@ def test_example_method_package_joins_the_benchmark(tiny_run, tmp_path):
     # editing the installed adapter's source reruns its predictions, and only those
     (site / "grid_gicp.py").write_text((site / "grid_gicp.py").read_text() + "\n# edited\n")
     jobs = _job_counts(_snakemake(*args, "-n", env=env).stdout)
-    assert jobs["predict_shard"] == n_levels and "train_model" not in jobs
+    assert jobs["predict_shard"] == N_SHARDS and "train_model" not in jobs
     # a parameter it does not have fails at parse time, naming method, adapter and key
     bad = tmp_path / "bad.yaml"
     bad.write_text("methods:\n  grid_gicp: {adapter: grid_gicp, params: {yaw_stp_deg: 1.0}}\n")

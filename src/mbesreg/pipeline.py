@@ -124,7 +124,8 @@ def compute_method_metrics(
 
             import_predictions(e["external"], e["pairs"], e["predictions"], method=method)
         elif e.get("shards"):
-            gather_predictions(e["shards"], e["predictions"])
+            pair_ids = pd.read_parquet(e["pairs"], columns=["pair_id"])["pair_id"]
+            gather_predictions(e["shards"], e["predictions"], pair_ids)
         compute_metrics(
             e["pairs"],
             e["clouds"],

@@ -43,7 +43,9 @@ __all__ = [
     "PREDICTION_SCHEMA",
     "gather_predictions",
     "prediction_row",
+    "run_pairs",
     "run_shard",
+    "shard_blocks",
 ]
 
 PREDICTION_SCHEMA = pa.schema(
@@ -200,25 +202,58 @@ def shard_rows(n_pairs: int, shard: int, shard_size: int) -> range:
     return range(a, min(a + shard_size, n_pairs))
 
 
+def shard_blocks(level_sizes, shard: int, shard_size: int) -> list[tuple[int, int, int]]:
+    """``(level, start, stop)`` row ranges of shard ``shard`` (0-based) when the levels'
+    pairs (``level_sizes`` of them, in order) are laid end to end and cut every
+    ``shard_size`` pairs; levels without rows in the shard are left out."""
+    sizes = [int(n) for n in level_sizes]
+    rows = shard_rows(sum(sizes), shard, shard_size)
+    out, offset = [], 0
+    for level, n in enumerate(sizes):
+        a, b = max(rows.start - offset, 0), min(rows.stop - offset, n)
+        if a < b:
+            out.append((level, a, b))
+        offset += n
+    return out
+
+
 def run_shard(
     pairs_path: str | Path,
     clouds_path: str | Path,
     out_path: str | Path,
     *,
+    shard: int,
+    shard_size: int,
+    **kwargs,
+) -> pd.DataFrame:
+    """Register the pairs of shard ``shard`` of one (split, level) (see :func:`run_pairs`
+    for the keyword arguments)."""
+    n = len(pd.read_parquet(pairs_path, columns=["pair_id"]))
+    rows = shard_rows(n, shard, shard_size)
+    return run_pairs([(pairs_path, clouds_path, rows.start, rows.stop)], out_path,
+                     desc=f"shard {shard}", **kwargs)  # fmt: skip
+
+
+def run_pairs(
+    blocks,
+    out_path: str | Path,
+    *,
     method: str,
     adapter: str,
     params: dict | None,
-    shard: int,
-    shard_size: int,
     threads: int = 1,
     pair_timeout_s: float = 300.0,
     model_path: str | Path | None = None,
     device: str = "cpu",
     progress: bool = True,
     adapter_module: str | None = None,
+    desc: str = "",
 ) -> pd.DataFrame:
-    """Register every pair of one shard and write its prediction rows (atomically).
+    """Register every pair of ``blocks`` in one worker and write the rows (atomically).
 
+    ``blocks``: ``(pairs_path, clouds_path, start, stop)``, rows ``start:stop`` of each
+    pairs folder's table, in order (a shard may span several levels). One worker process
+    serves them all (started at the first pair, restarted after a timeout or a crash).
     ``adapter_module`` runs another module in place of the registered adapter's (the tests
     use it to exercise failures); everything else about the adapter stays as registered.
     """
@@ -231,12 +266,13 @@ def run_shard(
     if adapter_module:
         target = adapter_module if ":" in adapter_module else f"{adapter_module}:register"
     model_from = "checkpoint" if info.learned else ("params" if info.loads_model else None)
-    data = open_pairs(pairs_path, clouds_path)
-    rows_idx = shard_rows(len(data), shard, shard_size)
+    opened = [(open_pairs(p, c), int(a), int(b)) for p, c, a, b in blocks]
+    tasks = [(data, j) for data, a, b in opened for j in range(a, b)]
     rows = []
     worker = None
     try:
-        for j in tqdm(rows_idx, desc=f"{method} shard {shard}", unit="pair", disable=not progress):
+        for data, j in tqdm(tasks, desc=f"{method} {desc}".strip(), unit="pair",
+                            disable=not progress):  # fmt: skip
             pair_id = str(data.table["pair_id"].iloc[j])
             src = np.asarray(data.src[j])
             ref = np.asarray(data.ref[j])
@@ -330,10 +366,23 @@ def write_predictions(df: pd.DataFrame, out_path: str | Path) -> pd.DataFrame:
     return table.to_pandas()
 
 
-def gather_predictions(shard_paths: list[str | Path], out_path: str | Path) -> pd.DataFrame:
-    """Concatenate shard files (in the given order) into one predictions file."""
+def gather_predictions(
+    shard_paths: list[str | Path], out_path: str | Path, pair_ids=None
+) -> pd.DataFrame:
+    """Concatenate shard files (in the given order) into one predictions file; with
+    ``pair_ids``, exactly those rows in that order (shards may hold other levels' rows)."""
     tables = [pq.read_table(p, schema=PREDICTION_SCHEMA) for p in shard_paths]
     table = pa.concat_tables(tables) if tables else PREDICTION_SCHEMA.empty_table()
+    if pair_ids is not None:
+        want = [str(p) for p in pair_ids]
+        index = {pid: k for k, pid in enumerate(table.column("pair_id").to_pylist())}
+        missing = [p for p in want if p not in index]
+        if missing:
+            raise ValueError(
+                f"{out_path}: the shards {', '.join(map(str, shard_paths))} have no rows for "
+                f"pair(s) {', '.join(missing[:5])}"
+            )
+        table = table.take([index[p] for p in want])
     with atomic_file(out_path) as tmp:
         pq.write_table(table, tmp)
     return table.to_pandas()

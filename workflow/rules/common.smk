@@ -24,6 +24,7 @@ from mbesreg.config import (
 from mbesreg.evaluate import predictions_sha256
 from mbesreg.methods import adapter_source_hash
 from mbesreg.pairs import index_step
+from mbesreg.predict import shard_blocks
 
 validate(config, schema="../schemas/config.schema.yaml")
 # weights given relative to the repository (the model zoo, models/) also work from another
@@ -108,12 +109,37 @@ def n_pairs(survey, split, overlap):
     return int((splits == split).sum()) - index_step(float(overlap))
 
 
-def prediction_shards(survey, method, split, overlap):
-    """The shard files of one (method, split, level); known once the submaps exist."""
+def eval_levels():
+    """The evaluated (split, level) pairs in shard order: splits, then levels."""
+    return [(s, r) for s in EVAL_SPLITS for r in OVERLAPS]
+
+
+def shard_layout(survey):
+    """``[[(split, level, start, stop), ...] per shard]``: the evaluated levels' pairs laid
+    end to end and cut every ``benchmark.shard_size`` pairs (known once the submaps exist)."""
+    levels = eval_levels()
+    sizes = [n_pairs(survey, s, r) for s, r in levels]
     size = config["benchmark"]["shard_size"]
-    n = max(math.ceil(n_pairs(survey, split, overlap) / size), 1)
-    base = f"results/{survey}/predictions/{method}/{split}/overlap~{overlap}"
-    return [f"{base}/shard~{k}.parquet" for k in range(n)]
+    n = max(math.ceil(sum(sizes) / size), 1)
+    return [[(*levels[k], a, b) for k, a, b in shard_blocks(sizes, i, size)] for i in range(n)]
+
+
+def shard_file(survey, method, shard):
+    return f"results/{survey}/predictions/{method}/shards/shard~{shard}.parquet"
+
+
+def prediction_shards(survey, method, split, overlap):
+    """The shard files holding one (method, split, level)'s pairs."""
+    return [
+        shard_file(survey, method, i)
+        for i, blocks in enumerate(shard_layout(survey))
+        if any(b[0] == split and b[1] == overlap for b in blocks)
+    ]
+
+
+def shard_blocks_of(wildcards):
+    """The (split, level, start, stop) row ranges of one shard."""
+    return shard_layout(wildcards.survey)[int(wildcards.shard)]
 
 
 def model_of(method):
@@ -161,7 +187,13 @@ def weights_sha256_of(wildcards):
 
 
 def predict_inputs(wildcards):
-    inputs = pairs_of(wildcards)
+    """The pairs folders one shard reads (in the order of its blocks), and the model."""
+    blocks = shard_blocks_of(wildcards)
+    base = f"results/{wildcards.survey}/pairs"
+    inputs = {
+        "pairs": [f"{base}/{s}/overlap~{r}/pairs.parquet" for s, r, _, _ in blocks],
+        "clouds": [f"{base}/{s}/overlap~{r}/clouds.zarr" for s, r, _, _ in blocks],
+    }
     if wildcards.method in LEARNED:
         inputs["model"] = model_of(wildcards.method)
     return inputs

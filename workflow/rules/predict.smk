@@ -2,13 +2,11 @@ rule predict_shard:
     input:
         unpack(predict_inputs),
     output:
-        temp(
-            "results/{survey}/predictions/{method}/{split}/overlap~{overlap}/shard~{shard}.parquet"
-        ),
+        temp("results/{survey}/predictions/{method}/shards/shard~{shard}.parquet"),
     log:
-        "logs/predict_shard/{survey}/{method}/{split}/overlap~{overlap}/shard~{shard}.log",
+        "logs/predict_shard/{survey}/{method}/shard~{shard}.log",
     benchmark:
-        "results/{survey}/benchmarks/predict_shard/{method}/{split}/overlap~{overlap}/shard~{shard}.tsv"
+        "results/{survey}/benchmarks/predict_shard/{method}/shard~{shard}.tsv"
     conda:
         "../../envs/mbesreg.yaml"
     threads: 1
@@ -16,7 +14,7 @@ rule predict_shard:
         gpu=gpu_of,
     params:
         spec=method_spec,
-        shard_size=config["benchmark"]["shard_size"],
+        blocks=shard_blocks_of,
         pair_timeout_s=config["benchmark"]["pair_timeout_s"],
         device=config["benchmark"]["device"],
     script:

@@ -288,7 +288,7 @@ properties:
         uniqueItems: true
         default: [test]
         description: splits the methods are evaluated on
-      shard_size: {type: integer, minimum: 1, default: 20, description: "pairs per prediction job"}
+      shard_size: {type: integer, minimum: 1, default: 20, description: "pairs per prediction job (the evaluated levels' pairs laid end to end)"}
       pair_timeout_s: {type: number, exclusiveMinimum: 0, default: 300, description: "per pair; a slower pair is recorded as timeout"}
       device: {type: string, enum: [auto, cpu, cuda], default: auto, description: "learned methods"}
 

@@ -1,4 +1,4 @@
-"""Shim: run one method over one shard of pairs (mbesreg.predict.run_shard)."""
+"""Shim: run one method over one shard of pairs (mbesreg.predict.run_pairs)."""
 
 from typing import TYPE_CHECKING
 
@@ -11,18 +11,22 @@ if TYPE_CHECKING:
 def main():
     import json
 
-    from mbesreg.predict import run_shard
+    from mbesreg.predict import run_pairs
 
     spec = json.loads(snakemake.params.spec)
-    run_shard(
-        snakemake.input.pairs,
-        snakemake.input.clouds,
+    blocks = [
+        (p, c, a, b)
+        for p, c, (_, _, a, b) in zip(
+            snakemake.input.pairs, snakemake.input.clouds, snakemake.params.blocks, strict=True
+        )
+    ]
+    run_pairs(
+        blocks,
         snakemake.output[0],
         method=snakemake.wildcards.method,
         adapter=spec["adapter"],
         params=spec["params"],
-        shard=int(snakemake.wildcards.shard),
-        shard_size=snakemake.params.shard_size,
+        desc=f"shard {snakemake.wildcards.shard}",
         threads=snakemake.threads,
         pair_timeout_s=snakemake.params.pair_timeout_s,
         model_path=snakemake.input.get("model"),
