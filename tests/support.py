@@ -26,6 +26,17 @@ SMALL_SURVEY = {
 LEVELS = (0.2, 0.4, 0.6, 0.8, 1.0)
 
 
+def read_pings(reader, path, chunk_pings=1000):
+    """``(xyz, nav, time, blocks)`` of every ping a reader yields for ``path``."""
+    blocks = list(reader.read(path, chunk_pings=chunk_pings))
+    return (
+        np.concatenate([b.xyz for b in blocks]),
+        np.concatenate([b.nav for b in blocks]),
+        np.concatenate([b.time for b in blocks]),
+        blocks,
+    )
+
+
 def real_file(name: str) -> Path:
     """Path of a shared real sonar file, or skip the test naming the missing file."""
     import pytest

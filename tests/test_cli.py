@@ -66,7 +66,7 @@ def test_help_and_usage_errors(capsys):
     rc, _, err = run(capsys, "ingest", "x.gsf")  # --output missing
     assert rc == 2
     assert "--output" in err
-    rc, _, err = run(capsys, "ingest", "--format", "kmall", "--output", "c.zarr", "x")
+    rc, _, err = run(capsys, "ingest", "--format", "s7k", "--output", "c.zarr", "x")
     assert rc == 2
     assert "invalid choice" in err
 

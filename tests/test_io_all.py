@@ -8,6 +8,7 @@ import struct
 import numpy as np
 import pyproj
 import pytest
+from support import read_pings as read_all
 from support import real_file
 
 from mbesreg.cube import open_cube, write_cube
@@ -16,16 +17,6 @@ from mbesreg.io.kongsberg_all import KongsbergAllReader
 
 EM710 = "Investigator_EM710_0000_20200107_035504.all"
 EM710_SHA256 = "f4d072a561d0ba7777b539aafe36eff0f28746f01865adfa86141909d8bd36ba"
-
-
-def read_all(reader, path, chunk_pings=1000):
-    blocks = list(reader.read(path, chunk_pings=chunk_pings))
-    return (
-        np.concatenate([b.xyz for b in blocks]),
-        np.concatenate([b.nav for b in blocks]),
-        np.concatenate([b.time for b in blocks]),
-        blocks,
-    )
 
 
 def datagram_offsets(data: bytes, type_byte: int) -> list[int]:
@@ -170,3 +161,41 @@ def test_all_round_trip_through_cube(em710, tmp_path):
     np.testing.assert_array_equal(cube.array("nav"), nav)
     np.testing.assert_array_equal(cube.array("time"), t)
     assert cube.split_ranges() == {"val": (0, 158)}
+
+
+DUAL = "EM2040dual_Belgica_0077_20221109_123655.all"
+
+
+@pytest.mark.realdata
+def test_all_dual_head_pings_hold_both_heads():
+    path = real_file(DUAL)
+    reader = KongsbergAllReader()
+    info = reader.info(path)
+    # 9 XYZ88 datagrams: heads 2004 and 2031 for counters 59681-59684, 2004 alone for 59685
+    assert info.extra["datagrams"]["X"] == 9
+    assert info.extra["heads_serial"] == [2004, 2031]
+    assert info.extra["pings"] == 5
+    assert info.n_beams == 512  # 2 heads x 256 beams
+    xyz, nav, t, _b = read_all(reader, path, chunk_pings=2)
+    assert xyz.shape == (5, 512, 3)
+    valid = np.isfinite(xyz[..., 0])
+    np.testing.assert_array_equal(valid[:, :256].sum(axis=1), [256] * 5)
+    np.testing.assert_array_equal(valid[:, 256:].sum(axis=1), [256] * 4 + [0])
+    np.testing.assert_allclose(np.diff(t), 1.013, atol=1e-3)
+    assert np.isfinite(nav).all()
+    np.testing.assert_allclose(nav[0, [2, 5]], [-5.501, 311.58], atol=1e-3)
+    # head 2004 looks to port, head 2031 to starboard (grid convergence at 3.14 E ~0.1 deg)
+    h = np.radians(nav[:, 5])[:, None]
+    across = (xyz[..., 0] - nav[:, :1]) * np.cos(h) - (xyz[..., 1] - nav[:, 1:2]) * np.sin(h)
+    assert np.nanmin(across[:, :256]) < -19 and np.nanmax(across[:, :256]) < 6
+    assert np.nanmin(across[:, 256:]) > -8 and np.nanmax(across[:, 256:]) > 16
+    assert -15.5 < np.nanmin(xyz[..., 2]) < np.nanmax(xyz[..., 2]) < -14.9
+
+
+@pytest.mark.realdata
+def test_all_single_head_em2040():
+    path = real_file("EM2040_SN213_20160413.all")
+    info = KongsbergAllReader().info(path)
+    assert (info.n_beams, info.extra["pings"], info.extra["heads_serial"]) == (400, 11, [213])
+    xyz, *_ = read_all(KongsbergAllReader(), path)
+    assert xyz.shape == (11, 400, 3)

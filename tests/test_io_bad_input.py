@@ -18,12 +18,14 @@ REAL = {
     "gsf": "EX1604_EM302_0029_20160323_185603.gsf",
     "xtf": "R2Sonic2026_150708_0001.xtf",
     "all": "Investigator_EM710_0000_20200107_035504.all",
+    "kmall": "EM2042_Ostend_20251127_a.kmall",
 }
-FORMATS = ("gsf", "xtf", "all", "npy")
+FORMATS = ("gsf", "xtf", "all", "kmall", "npy")
 NOT_A = {
     "gsf": "not a GSF file",
     "xtf": "not an XTF file",
     "all": "not a Kongsberg .all file",
+    "kmall": "not a Kongsberg .kmall file",
     "npy": "not a .npy file",
 }
 
@@ -107,14 +109,14 @@ def test_npy_file_is_not_taken_by_the_binary_readers(tmp_path):
     path = tmp_path / "pings.npy"
     np.save(path, np.zeros((3, 4, 3)))
     assert detect_format(path) == "npy"
-    for fmt in ("gsf", "xtf", "all"):
+    for fmt in ("gsf", "xtf", "all", "kmall"):
         check_both(get_reader(fmt), path, NOT_A[fmt])
 
 
 def test_detect_format_errors(tmp_path, garbage):
     with pytest.raises(ReaderError, match="not a recognised sonar file") as err:
         detect_format(garbage)
-    assert_one_line_error(err, garbage, "tried gsf, xtf, all, npy")
+    assert_one_line_error(err, garbage, "tried gsf, xtf, all, kmall, npy")
     empty = tmp_path / "empty.gsf"
     empty.write_bytes(b"")
     with pytest.raises(ReaderError, match="file is empty"):
@@ -123,7 +125,7 @@ def test_detect_format_errors(tmp_path, garbage):
         detect_format(tmp_path / "missing.xtf")
 
 
-@pytest.mark.parametrize("fmt", ["gsf", "xtf", "all", "npy"])
+@pytest.mark.parametrize("fmt", ["gsf", "xtf", "all", "kmall", "npy"])
 def test_geographic_epsg_is_refused(fmt):
     with pytest.raises(ValueError, match=r"EPSG:4326 .* not a projected CRS"):
         get_reader(fmt, epsg=4326)

@@ -7,6 +7,7 @@ import struct
 import numpy as np
 import pytest
 from support import REAL_MBES, real_file
+from support import read_pings as read_all
 
 from mbesreg.cube import open_cube, write_cube
 from mbesreg.io import detect_format
@@ -14,16 +15,6 @@ from mbesreg.io.xtf import XTFReader, decode_bth0
 
 R2SONIC = "R2Sonic2026_150708_0001.xtf"
 R2SONIC_SHA256 = "c23b1398e11df03ec31e73bf9e4114418b6277ce5b8ae669315b221342b1974b"
-
-
-def read_all(reader, path, chunk_pings=1000):
-    blocks = list(reader.read(path, chunk_pings=chunk_pings))
-    return (
-        np.concatenate([b.xyz for b in blocks]),
-        np.concatenate([b.nav for b in blocks]),
-        np.concatenate([b.time for b in blocks]),
-        blocks,
-    )
 
 
 # -- the BTH0 decoder on a packet built here ---------------------------------------------

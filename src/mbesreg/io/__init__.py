@@ -28,6 +28,7 @@ FORMATS: dict[str, str] = {
     "gsf": "mbesreg.io.gsf:GSFReader",
     "xtf": "mbesreg.io.xtf:XTFReader",
     "all": "mbesreg.io.kongsberg_all:KongsbergAllReader",
+    "kmall": "mbesreg.io.kongsberg_kmall:KongsbergKmallReader",
     "npy": "mbesreg.io.npy:NpyPingsReader",
     "xyz": "mbesreg.io.xyz:NaviEditXYZReader",
 }

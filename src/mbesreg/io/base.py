@@ -93,6 +93,24 @@ class Reader:
     #: Typical file-name suffixes, used only to make error messages helpful.
     suffixes: ClassVar[tuple[str, ...]] = ()
 
+    @staticmethod
+    def _check_file(path: Path) -> int:
+        """The size of ``path`` in bytes; :class:`ReaderError` if it is missing or empty."""
+        if not path.is_file():
+            raise ReaderError(path, "file not found")
+        size = path.stat().st_size
+        if size == 0:
+            raise ReaderError(path, "file is empty")
+        return size
+
+    @classmethod
+    def _scan_key(cls, path: Path) -> tuple[str, int, int]:
+        """The cache key of a file's scan (resolved path, size, mtime); checks the file
+        first (:meth:`_check_file`)."""
+        cls._check_file(path)
+        st = path.stat()
+        return (str(path.resolve()), st.st_size, st.st_mtime_ns)
+
     def sniff(self, path: Path) -> bool:
         """True if the file's *content* looks like this format (used by ``--format auto``)."""
         raise NotImplementedError

@@ -146,15 +146,6 @@ class GSFReader(Reader):
 
     # -- framing --------------------------------------------------------------------------
 
-    @staticmethod
-    def _check_file(path: Path) -> int:
-        if not path.is_file():
-            raise ReaderError(path, "file not found")
-        size = path.stat().st_size
-        if size == 0:
-            raise ReaderError(path, "file is empty")
-        return size
-
     def sniff(self, path: Path) -> bool:
         try:
             with open(path, "rb") as f:
@@ -232,9 +223,7 @@ class GSFReader(Reader):
 
     def _scan(self, path: Path) -> _Scan:
         path = Path(path)
-        self._check_file(path)
-        st = path.stat()
-        key = (str(path.resolve()), st.st_size, st.st_mtime_ns)
+        key = self._scan_key(path)
         if key in self._scans:
             return self._scans[key]
         version = None

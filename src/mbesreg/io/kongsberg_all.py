@@ -30,8 +30,14 @@ linearly interpolated from the fixes of the active system, the heading of the XY
 datagram; ``z = -(depth + transducer depth)`` (elevation re the water level at ping time).
 Beams with detection-info bit 7 set are NaN. The per-ping nav holds the interpolated position,
 z = minus the transducer depth, roll and pitch from the motion sensor and the XYZ88 heading.
-Every XYZ88 datagram is one ping (a dual-head system gives one ping per head, in file order;
-``FileInfo.extra`` lists the heads seen).
+Pings and heads: the XYZ88 datagrams with one ping counter (a dual-head EM2040 writes one
+per head, the two heads' datagrams interleaved in the file) form one ping, in order of first
+appearance. Its beams are the heads' blocks in ascending serial number (``FileInfo.extra
+["heads_serial"]``), each block ``max beams per head`` wide (NaN-padded; a head missing from
+a ping leaves its block NaN), so ``n_beams = heads x max beams per head``. Each head's
+soundings are placed with its own datagram's time, heading and transducer depth (both heads'
+offsets are from the same reference point); the ping time and nav are those of the lowest
+serial present.
 """
 
 from __future__ import annotations
@@ -92,6 +98,7 @@ _T_XYZ, _T_POS, _T_ATT = 0x58, 0x50, 0x41
 _BEAMS_AT = 36
 _MAX_DATAGRAM = 1 << 24
 _INVALID = 0x80
+_SAME_PING_S = 5.0  # XYZ88 datagrams with one ping counter further apart: different pings
 
 
 def _epoch(cache: dict, date: int, ms: int) -> float:
@@ -119,8 +126,9 @@ def _checksum_ok(d: bytes) -> bool:
 class _Scan:
     model: int
     n_pings: int
-    max_beams: int
-    heads: list
+    max_beams: int  # per head
+    heads: list  # serial numbers, ascending
+    xyz: list  # per XYZ88 datagram: (offset, ping index, head index)
     pos: np.ndarray  # (n, 3): t, lon, lat (active system)
     att: np.ndarray  # (n, 4): t, roll, pitch, heading (chosen sensor)
     datagrams: dict
@@ -150,15 +158,6 @@ class KongsbergAllReader(Reader):
         self._scans: dict = {}
 
     # -- framing --------------------------------------------------------------------------
-
-    @staticmethod
-    def _check_file(path: Path) -> int:
-        if not path.is_file():
-            raise ReaderError(path, "file not found")
-        size = path.stat().st_size
-        if size == 0:
-            raise ReaderError(path, "file is empty")
-        return size
 
     @staticmethod
     def _looks_like_datagram(buf: bytes) -> bool:
@@ -240,15 +239,15 @@ class KongsbergAllReader(Reader):
 
     def _scan(self, path: Path) -> _Scan:
         path = Path(path)
-        self._check_file(path)
-        st = path.stat()
-        key = (str(path.resolve()), st.st_size, st.st_mtime_ns)
+        key = self._scan_key(path)
         if key in self._scans:
             return self._scans[key]
         days: dict = {}
         pos_rows, att_rows, ping_hd = [], [], []
         n_pings, max_beams, model = 0, 0, 0
         heads: list[int] = []
+        xyz_rows: list[tuple] = []  # (offset, ping index, serial)
+        open_pings: dict = {}  # ping counter -> (ping index, time)
         counts: dict[str, int] = {}
         for _off, typ, d in self._datagrams(
             path, want=lambda t: -1 if t in (_T_POS, _T_ATT) else _BEAMS_AT, warn=False
@@ -261,10 +260,15 @@ class KongsbergAllReader(Reader):
                     raise ReaderError(path, f"XYZ88 datagram at byte {_off} is too short")
                 heading, _ss, _txd, nb, _nv, _fs, _scan_info = _XYZ88.unpack_from(d, _COMMON.size)
                 max_beams = max(max_beams, nb)
-                ping_hd.append((_epoch(days, date, ms), heading * 0.01))
+                t_dg = _epoch(days, date, ms)
+                ping_hd.append((t_dg, heading * 0.01))
                 if serial not in heads:
                     heads.append(serial)
-                n_pings += 1
+                k = open_pings.get(_cnt)
+                if k is None or not abs(k[1] - t_dg) <= _SAME_PING_S:
+                    k = open_pings[_cnt] = (n_pings, t_dg)
+                    n_pings += 1
+                xyz_rows.append((_off, k[0], serial))
             elif typ == _T_POS:
                 lat_raw, lon_raw, _q, _spd, _crs, _hd, desc, _n = _POS.unpack_from(d, _COMMON.size)
                 pos_rows.append((_epoch(days, date, ms), lon_raw / 1e7, lat_raw / 2e7, desc))
@@ -303,7 +307,8 @@ class KongsbergAllReader(Reader):
             model=model,
             n_pings=n_pings,
             max_beams=max_beams,
-            heads=heads,
+            heads=sorted(heads),
+            xyz=[(o, k, sorted(heads).index(h)) for o, k, h in xyz_rows],
             pos=pos[:, :3],
             att=att,
             datagrams=counts,
@@ -349,7 +354,7 @@ class KongsbergAllReader(Reader):
         return FileInfo(
             sonar=f"Kongsberg EM{scan.model}",
             epsg=self._epsg_for(path, scan),
-            n_beams=scan.max_beams,
+            n_beams=scan.max_beams * len(scan.heads),
             extra={
                 "format": "Kongsberg .all",
                 "pings": scan.n_pings,
@@ -367,52 +372,70 @@ class KongsbergAllReader(Reader):
         if scan.n_pings == 0:
             raise ReaderError(path, _no_xyz88(scan))
         epsg = self._epsg_for(path, scan)
-        days: dict = {}
-        rows: list[tuple] = []
-        k = 0
-        for off, typ, d in self._datagrams(
-            path, want=lambda t: -1 if t == _T_XYZ else 0, warn=True
-        ):
-            if typ != _T_XYZ:
-                continue
-            _stx, _t, _m, date, ms, _cnt, _serial = _COMMON.unpack_from(d, 0)
-            heading, _ss, txd, nb, _nv, _fs, _si = _XYZ88.unpack_from(d, _COMMON.size)
-            if _BEAMS_AT + nb * _BEAM.itemsize > len(d) - 3:
-                raise ReaderError(path, f"XYZ88 datagram at byte {off} too short for {nb} beams")
-            beams = np.frombuffer(d, _BEAM, nb, _BEAMS_AT)
-            rows.append((_epoch(days, date, ms), heading * 0.01, float(txd), beams))
-            k += 1
-            if len(rows) == chunk_pings:
-                yield self._block(rows, k - len(rows), scan, epsg)
-                rows = []
-        if rows:
-            yield self._block(rows, k - len(rows), scan, epsg)
+        for _ in self._datagrams(path, want=lambda t: 0, warn=True):
+            pass  # a pass over the headers, to warn about a cut file
+        by_ping: dict[int, list] = {}
+        for off, k, head in scan.xyz:
+            by_ping.setdefault(k, []).append((head, off))
+        with open(path, "rb") as f:
+            for first in range(0, scan.n_pings, chunk_pings):
+                pings = range(first, min(first + chunk_pings, scan.n_pings))
+                rows = [
+                    (i, head, *self._xyz88(path, f, off))
+                    for i, k in enumerate(pings)
+                    for head, off in sorted(by_ping.get(k, []))
+                ]
+                yield self._block(rows, len(pings), first, scan, epsg)
 
-    def _block(self, rows: list[tuple], first: int, scan: _Scan, epsg: int) -> PingBlock:
-        n, m = len(rows), scan.max_beams
-        depth = np.full((n, m), np.nan)
-        across = np.full((n, m), np.nan)
-        along = np.full((n, m), np.nan)
-        for i, (_t, _h, txd, b) in enumerate(rows):
+    def _xyz88(self, path: Path, f, off: int) -> tuple:
+        """``(time s, heading deg, transducer depth m, beams)`` of the XYZ88 at ``off``."""
+        f.seek(off)
+        (n,) = _LEN.unpack(f.read(4))
+        d = f.read(n)
+        if d[-3] != _ETX:
+            raise ReaderError(path, f"corrupt datagram at byte {off}: no ETX")
+        if self.verify_checksums and not _checksum_ok(d):
+            raise ReaderError(path, f"checksum mismatch in datagram 'X' at byte {off}")
+        _stx, _t, _m, date, ms, _cnt, _serial = _COMMON.unpack_from(d, 0)
+        heading, _ss, txd, nb, _nv, _fs, _si = _XYZ88.unpack_from(d, _COMMON.size)
+        if _BEAMS_AT + nb * _BEAM.itemsize > len(d) - 3:
+            raise ReaderError(path, f"XYZ88 datagram at byte {off} too short for {nb} beams")
+        beams = np.frombuffer(d, _BEAM, nb, _BEAMS_AT)
+        return _epoch({}, date, ms), heading * 0.01, float(txd), beams
+
+    def _block(self, rows: list[tuple], n: int, first: int, scan: _Scan, epsg: int) -> PingBlock:
+        """One block from ``rows`` = (ping in block, head index, time, heading, txd, beams)
+        per XYZ88 datagram: each georeferenced with its own time and heading."""
+        m = scan.max_beams
+        depth = np.full((len(rows), m), np.nan)
+        across = np.full((len(rows), m), np.nan)
+        along = np.full((len(rows), m), np.nan)
+        for j, (_i, _h, _t, _hd, txd, b) in enumerate(rows):
             ok = (b["detection"] & _INVALID) == 0
             nb = b.size
-            depth[i, :nb] = np.where(ok, b["depth"] + txd, np.nan)
-            across[i, :nb] = np.where(ok, b["across"], np.nan)
-            along[i, :nb] = np.where(ok, b["along"], np.nan)
-        t = np.array([r[0] for r in rows])
-        heading = np.array([r[1] for r in rows])
-        txd = np.array([r[2] for r in rows])
+            depth[j, :nb] = np.where(ok, b["depth"] + txd, np.nan)
+            across[j, :nb] = np.where(ok, b["across"], np.nan)
+            along[j, :nb] = np.where(ok, b["along"], np.nan)
+        t = np.array([r[2] for r in rows])
+        heading = np.array([r[3] for r in rows])
+        txd = np.array([r[4] for r in rows])
         gap = self.max_nav_gap_s
         p = scan.pos
         lon = (interp_angle_deg(t, p[:, 0], p[:, 1], max_extrapolate_s=gap) + 180.0) % 360 - 180
         lat = interp_linear(t, p[:, 0], p[:, 2], max_extrapolate_s=gap)
         x, y, x0, y0 = offsets_to_grid(lon, lat, heading, along, across, epsg)
-        xyz = np.stack([x, y, -depth], axis=-1)
+        xyz = np.full((n, m * len(scan.heads), 3), np.nan)
+        ping_t = np.full(n, np.nan)
+        nav = np.full((n, 6), np.nan)
+        for j, (i, h, *_r) in enumerate(rows):
+            xyz[i, h * m : (h + 1) * m] = np.stack([x[j], y[j], -depth[j]], axis=-1)
+            if np.isnan(ping_t[i]):  # rows are in head order: the lowest serial present
+                ping_t[i] = t[j]
+                nav[i, [0, 1, 2, 5]] = x0[j], y0[j], -txd[j], heading[j]
         xyz[~np.isfinite(xyz).all(axis=-1)] = np.nan
         a = scan.att
-        roll = interp_linear(t, a[:, 0], a[:, 1], max_extrapolate_s=gap)
-        pitch = interp_linear(t, a[:, 0], a[:, 2], max_extrapolate_s=gap)
-        nav = np.stack([x0, y0, -txd, roll, pitch, heading], axis=1)
+        nav[:, 3] = interp_linear(ping_t, a[:, 0], a[:, 1], max_extrapolate_s=gap)
+        nav[:, 4] = interp_linear(ping_t, a[:, 0], a[:, 2], max_extrapolate_s=gap)
         return PingBlock(
-            xyz=xyz, time=t, nav=nav, ping_in_file=np.arange(first, first + n, dtype=np.int64)
+            xyz=xyz, time=ping_t, nav=nav, ping_in_file=np.arange(first, first + n, dtype=np.int64)
         )

@@ -222,15 +222,6 @@ class XTFReader(Reader):
     # -- framing --------------------------------------------------------------------------
 
     @staticmethod
-    def _check_file(path: Path) -> int:
-        if not path.is_file():
-            raise ReaderError(path, "file not found")
-        size = path.stat().st_size
-        if size == 0:
-            raise ReaderError(path, "file is empty")
-        return size
-
-    @staticmethod
     def _data_start(head: bytes) -> int | None:
         """Byte offset of the first packet, or None if ``head`` is not an XTF file header."""
         if len(head) < _FILE_HEADER_SIZE or head[0] != _FILE_FORMAT:
@@ -314,9 +305,7 @@ class XTFReader(Reader):
 
     def _scan(self, path: Path) -> _Scan:
         path = Path(path)
-        self._check_file(path)
-        st = path.stat()
-        key = (str(path.resolve()), st.st_size, st.st_mtime_ns)
+        key = self._scan_key(path)
         if key in self._scans:
             return self._scans[key]
         with open(path, "rb") as f:
