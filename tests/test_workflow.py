@@ -11,8 +11,10 @@ import json
 import os
 import re
 import shutil
+import signal
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pandas as pd
@@ -290,3 +292,37 @@ def test_example_method_package_joins_the_benchmark(tiny_run, tmp_path):
     assert p.returncode != 0
     assert "config key methods.grid_gicp.params: adapter 'grid_gicp' has no parameter(s) " \
            "yaw_stp_deg" in p.stdout + p.stderr  # fmt: skip
+
+
+def test_a_hard_killed_run_resumes_to_the_same_tables(tiny_run, tmp_path):
+    # kill -9 of snakemake and its jobs while the predictions are being made, then what a
+    # user does (README): rerun (the default profile sets rerun-incomplete), after
+    # --unlock if the run says the directory is locked; the tables come out as before but
+    # for the runtimes
+    work = tmp_path / "run"
+    shutil.copytree(tiny_run, work, symlinks=True)
+    args = [*SNAKEMAKE, "-s", SNAKEFILE, "-d", str(work), "--cores", "2", "--configfile",
+            str(work / "tiny.yaml")]  # fmt: skip
+    res = work / "results" / "tiny-sim"
+    before = read_summary(res / "tables" / "summary.csv")
+    for stage in ("predictions", "metrics", "tables"):  # the run has to redo these
+        shutil.rmtree(res / stage)
+    p = subprocess.Popen(args, cwd=ROOT, start_new_session=True, stdout=subprocess.DEVNULL,
+                         stderr=subprocess.DEVNULL)  # fmt: skip
+    log = work / "logs" / "predict_shard" / "tiny-sim"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not list(log.glob("*/shard~*.log")):
+        time.sleep(0.5)
+    time.sleep(3.0)
+    assert p.poll() is None, "the run ended before it could be killed"
+    os.killpg(p.pid, signal.SIGKILL)
+    p.wait()
+    assert not (res / "tables" / "summary.csv").exists()
+    resumed = _snakemake(*args[3:], check=False)
+    if resumed.returncode != 0:  # the one acceptable failure: the killed run's lock
+        assert "--unlock" in resumed.stdout + resumed.stderr, resumed.stdout + resumed.stderr
+        _snakemake(*args[3:], "--unlock")
+        _snakemake(*args[3:])
+    after = read_summary(res / "tables" / "summary.csv")
+    keep = [c for c in before.columns if not c.startswith("runtime_s")]
+    pd.testing.assert_frame_equal(before[keep], after[keep])

@@ -10,6 +10,11 @@ show-failed-logs: true
 printshellcmds: false
 # Keep going with independent jobs when one fails (one bad survey file stops its branch only).
 keep-going: false
+# After a hard kill (kill -9, a lost session), the outputs of the jobs that were running
+# are marked incomplete; rerun those jobs instead of stopping with "incomplete files".
+# Safe here: every output is a pure function of its inputs and parameters, and the writers
+# rename complete files into place. (The lock of the killed run still needs --unlock.)
+rerun-incomplete: true
 # Wait this long for output files to appear on network filesystems (s).
 latency-wait: 5
 # The greedy scheduler: enough for this DAG, and it starts no solver; the ILP scheduler
