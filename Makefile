@@ -13,7 +13,7 @@ SYSTEM_PACKAGES := libusb-1.0-0 libgl1 libgomp1
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.mbesreg-installed
 
-.PHONY: install system-packages test benchmark bench models lint format clean
+.PHONY: install system-packages test test-slurm benchmark bench models lint format clean
 
 install: $(STAMP)
 
@@ -46,6 +46,13 @@ system-packages:
 
 test: install
 	$(BIN)/python -m pytest
+
+# The SLURM profile against a real scheduler (as root): a single-node cluster on this machine
+# (tools/local-slurm/start; apt-gets munge, slurm-wlm, slurmdbd, mariadb-server where missing),
+# config/tiny.yaml through profiles/slurm and locally, the results compared, the cluster
+# stopped. Hard limit TEST_SLURM_TIMEOUT seconds (default 1500). See profiles/slurm/README.md.
+test-slurm: install
+	TEST_SLURM_BIN=$(abspath $(BIN)) tools/local-slurm/test
 
 benchmark: install
 	$(BIN)/snakemake --cores $(CORES)
