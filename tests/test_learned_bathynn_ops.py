@@ -78,9 +78,11 @@ def test_squared_distances_exact():
     assert torch.allclose(squared_distances(q, p).double(), ref, rtol=1e-6, atol=1e-4)
 
 
+@pytest.mark.parametrize("scale", [(20.0, 15.0, 2.0), (8.0, 30.0, 2.0)], ids=["long-x", "long-y"])
 @pytest.mark.parametrize("order", ["index", "nearest"])
-def test_radius_neighbours_match_brute_force(order):
-    pts, qry = _clouds(2, 400, 4), _clouds(2, 60, 5)
+def test_radius_neighbours_match_brute_force(order, scale):
+    # the search windows along the axis of largest extent: x in one case, y in the other
+    pts, qry = _clouds(2, 400, 4, scale), _clouds(2, 60, 5, scale)
     r, cap = 3.0, 12
     idx, valid = radius_neighbours(pts, qry, r, cap, order=order)
     assert idx.shape == valid.shape == (2, 60, 12)

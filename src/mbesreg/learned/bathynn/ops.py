@@ -27,8 +27,9 @@ replace ``torch_cluster.fps``, ``torch_cluster.radius``, ``torch_cluster.knn``,
 
 Distances are computed as explicit coordinate differences (no ``|a|^2 + |b|^2 - 2ab``
 expansion), in chunks of queries so that memory stays bounded. The radius search looks only
-at the points within ``r`` in x of each query (points sorted by x once, windows found by
-``searchsorted``), a superset of the ball, so the result is the brute-force one.
+at the points within ``r`` of each query along the coordinate axis of largest extent
+(points sorted by it once, windows found by ``searchsorted``; for a swath the across-track
+axis), a superset of the ball, so the result is the brute-force one.
 """
 
 from __future__ import annotations
@@ -143,16 +144,22 @@ def radius_neighbours(
     r2 = float(r) * float(r)
     idx_out = torch.zeros((B, M, K), dtype=torch.long, device=points.device)
     valid_out = torch.zeros((B, M, K), dtype=torch.bool, device=points.device)
-    # candidates: the points within r in x (sorted by x once), a superset of the ball
-    xs, by_x = torch.sort(points[..., 0].contiguous(), dim=1)
+    # candidates: the points within r along the axis of largest extent (sorted by it once),
+    # a superset of the ball; a swath's long (across-track) axis gives the narrowest windows
+    if N and M:
+        extent = points.amax(dim=1) - points.amin(dim=1)  # (B, D)
+        axis = int(extent.amax(dim=0).argmax().item())
+    else:
+        axis = 0
+    xs, by_x = torch.sort(points[..., axis].contiguous(), dim=1)
     sorted_pts = gather_points(points, by_x)
     pad = float(r) * (1.0 + 1e-5) + 1e-6
     step = _chunk(B, N)
     for s in range(0, M, step):
         q = query[:, s : s + step]
         m = q.shape[1]
-        lo = torch.searchsorted(xs, (q[..., 0] - pad).contiguous())
-        hi = torch.searchsorted(xs, (q[..., 0] + pad).contiguous(), right=True)
+        lo = torch.searchsorted(xs, (q[..., axis] - pad).contiguous())
+        hi = torch.searchsorted(xs, (q[..., axis] + pad).contiguous(), right=True)
         W = int((hi - lo).max().item()) if m else 0
         if W == 0:
             continue
