@@ -1,15 +1,19 @@
 """What the opt-in stall stop saves Open3D's GICP and point-to-plane ICP (information for
 performance target 4; no target of its own).
 
-Run as ``.venv/bin/python benchmarks/bench_open3d_stall.py [--pairs N]``: on the default
-config's test pairs (every level, or the first N pairs of each), single-threaded, in the
-same run, each of ``gicp`` and ``icp`` point-to-plane twice: as the authors ran them (one
-call of 2000 iterations, Open3D's own convergence test) and with ``stall_iterations: 25``
-(chunks of 25 iterations, stop when a chunk moved the estimate by less than 1 cm and
-0.02 deg). Prints per method the median runtime of both, the speed-up, the recall over all
-pairs of both (RRE < 5 deg, RTE < 10 m, a protocol failure counts as a miss), the largest
-difference between the two runs' translations, and the paper-scale single-core hours of
-both (median x 4720 pairs). :func:`run` returns one dict per method.
+Run as ``.venv/bin/python benchmarks/bench_open3d_stall.py [--pairs N] [--results DIR]``:
+on the default config's test pairs (every level, or N pairs of each, evenly spaced along
+the level), or on those of another run (``--results results/<survey>``, e.g. the
+paper-scale ``results/dotson-sim-paper-classical``), single-threaded, in the same run, each
+of ``gicp``, ``icp`` point-to-plane and ``icp`` point-to-point twice: as the authors ran
+them (one call of 2000 iterations, Open3D's own convergence test) and with
+``stall_iterations: 25`` (chunks of 25 iterations, stop when a chunk moved the estimate by
+less than 1 cm and 0.02 deg: ``config/paper-classical-fast.yaml``). Prints per method the
+mean and median runtime of both, the speed-up of the totals, the recall over all pairs of
+both (RRE < 5 deg, RTE < 10 m, a protocol failure counts as a miss), the number of pairs
+whose recall differs, the largest difference between the two runs' translations, and the
+paper-scale single-core hours of both (mean x 4720 pairs). :func:`run` returns one dict
+per method.
 """
 
 from __future__ import annotations
@@ -28,43 +32,68 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _common import default_test_pairs, median, timed  # noqa: E402
+from _common import LEVELS, default_test_pairs, median, timed  # noqa: E402
 
 from mbesreg.methods import get_adapter, protocol_success, resolve_params  # noqa: E402
 from mbesreg.metrics import is_recalled, transformation_errors  # noqa: E402
+from mbesreg.pairs import open_pairs  # noqa: E402
 
 PAPER_TEST_PAIRS = 4720
 STALL = {"stall_iterations": 25}
-METHODS = {"gicp": ("gicp", {}), "icp_p2plane": ("icp", {"estimation": "point_to_plane"})}
+METHODS = {
+    "gicp": ("gicp", {}),
+    "icp_p2plane": ("icp", {"estimation": "point_to_plane"}),
+    "icp_p2p": ("icp", {"estimation": "point_to_point"}),
+}
 
 
-def run(n_pairs: int | None = None, *, verbose: bool = False) -> list[dict]:
-    """Both variants of both methods on the same pairs; one summary dict per method."""
+def _levels(results: Path | None, tmp: Path):
+    if results is None:
+        return default_test_pairs(tmp)
+    base = Path(results) / "pairs" / "test"
+    return [
+        open_pairs(base / f"overlap~{r}" / "pairs.parquet", base / f"overlap~{r}" / "clouds.zarr")
+        for r in LEVELS
+    ], str(base)
+
+
+def _rows(n: int, n_pairs: int | None):
+    if n_pairs is None or n_pairs >= n:
+        return range(n)
+    return sorted({round(float(x)) for x in np.linspace(0, n - 1, n_pairs)})
+
+
+def run(
+    n_pairs: int | None = None, *, results: Path | None = None, verbose: bool = False
+) -> list[dict]:
+    """Both variants of every method on the same pairs; one summary dict per method."""
     times = {m: {"authors": [], "stall": []} for m in METHODS}
     hits = {m: {"authors": 0, "stall": 0} for m in METHODS}
+    flips = {m: 0 for m in METHODS}
     shift = {m: 0.0 for m in METHODS}
     iterations = {m: [] for m in METHODS}
     total = 0
     with tempfile.TemporaryDirectory() as tmp:
-        levels, source = default_test_pairs(Path(tmp))
+        levels, source = _levels(results, Path(tmp))
         for data in levels:
-            rows = range(len(data)) if n_pairs is None else range(min(n_pairs, len(data)))
-            for j in rows:
+            for j in _rows(len(data), n_pairs):
                 src, ref = np.asarray(data.src[j]), np.asarray(data.ref[j])
                 T_gt = data.T_ref_src_gt(j)
                 total += 1
                 for m, (adapter, extra) in METHODS.items():
-                    T = {}
+                    T, rec = {}, {}
                     for variant, more in (("authors", {}), ("stall", STALL)):
                         params = resolve_params(adapter, {**extra, **more})
                         res, dt = timed(get_adapter(adapter).register, src, ref, params)
                         times[m][variant].append(dt)
                         e = transformation_errors(res.T_ref_src_pred, T_gt)
                         ok = protocol_success(res.T_ref_src_pred)
-                        hits[m][variant] += bool(ok and is_recalled(e["rre_deg"], e["rte_m"]))
+                        rec[variant] = bool(ok and is_recalled(e["rre_deg"], e["rte_m"]))
+                        hits[m][variant] += rec[variant]
                         T[variant] = res.T_ref_src_pred
                         if variant == "stall":
                             iterations[m].append(res.iterations)
+                    flips[m] += rec["authors"] != rec["stall"]
                     d = float(np.linalg.norm(T["authors"][:3, 3] - T["stall"][:3, 3]))
                     shift[m] = max(shift[m], d)
                     if verbose:
@@ -74,15 +103,17 @@ def run(n_pairs: int | None = None, *, verbose: bool = False) -> list[dict]:
                               f"{d:.3f} m", flush=True)  # fmt: skip
     out = []
     for m in METHODS:
-        a, s = median(times[m]["authors"]), median(times[m]["stall"])
+        a, s = (float(np.mean(times[m][v])) for v in ("authors", "stall"))
         out.append(
             {
                 "method": m,
                 "pairs": total,
                 "source": source,
-                "median_s": {"authors": a, "stall": s},
+                "mean_s": {"authors": a, "stall": s},
+                "median_s": {v: median(times[m][v]) for v in ("authors", "stall")},
                 "speedup": a / s,
                 "recall": {v: hits[m][v] / total for v in ("authors", "stall")},
+                "recall_changed_pairs": flips[m],
                 "max_translation_difference_m": shift[m],
                 "median_iterations_stall": median(iterations[m]),
                 "paper_core_hours": {
@@ -96,16 +127,23 @@ def run(n_pairs: int | None = None, *, verbose: bool = False) -> list[dict]:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
-    parser.add_argument("--pairs", type=int, default=None, help="pairs per level (all)")
+    parser.add_argument(
+        "--pairs", type=int, default=None, help="pairs per level, evenly spaced (all)"
+    )
+    parser.add_argument(
+        "--results", type=Path, default=None, help="results/<survey> whose test pairs to use"
+    )
     parser.add_argument("--verbose", action="store_true")
     args = parser.parse_args(argv)
-    for r in run(args.pairs, verbose=args.verbose):
+    for r in run(args.pairs, results=args.results, verbose=args.verbose):
         print(
             f"{r['method']} with stall_iterations 25 vs the authors' 2000-iteration run: "
-            f"{r['speedup']:.1f}x faster (median {r['median_s']['stall']:.3f} s vs "
-            f"{r['median_s']['authors']:.3f} s per pair, median {r['median_iterations_stall']:.0f}"
+            f"{r['speedup']:.1f}x faster in total (mean {r['mean_s']['stall']:.3f} s vs "
+            f"{r['mean_s']['authors']:.3f} s per pair; median {r['median_s']['stall']:.3f} s vs "
+            f"{r['median_s']['authors']:.3f} s, median {r['median_iterations_stall']:.0f}"
             f" iterations); recall {100 * r['recall']['stall']:.1f} % vs "
-            f"{100 * r['recall']['authors']:.1f} %; translations differ by at most "
+            f"{100 * r['recall']['authors']:.1f} % ({r['recall_changed_pairs']} pairs differ);"
+            f" translations differ by at most "
             f"{r['max_translation_difference_m']:.3f} m; paper scale "
             f"{r['paper_core_hours']['stall']:.2f} vs {r['paper_core_hours']['authors']:.2f} "
             f"core-hours ({r['pairs']} pairs, {r['source']})"

@@ -128,11 +128,15 @@ methods:
   # Baselines: no registration, and the ground truth.
   "null": {adapter: "null"}
   gt: {adapter: gt}
-  # Open3D ICP from identity: 1.5 m, 2000 iterations (not in the paper; the authors' code).
-  icp_p2p: {adapter: icp, params: {estimation: point_to_point}}
-  icp_p2plane: {adapter: icp, params: {estimation: point_to_plane}}
-  # Open3D generalized ICP as the authors ran it: 1.5 m, 2000 iterations, 20-NN, eps 1e-3.
-  gicp: {adapter: gicp}
+  # Open3D ICP from identity: 1.5 m, at most 2000 iterations (not in the paper; the
+  # authors' code). Open3D GICP: 1.5 m, at most 2000 iterations, 20-NN, eps 1e-3. Unlike the
+  # authors' single 2000-iteration call, this quick benchmark stops them once 25 iterations
+  # move the estimate by less than 1 cm and 0.02 deg (stall_iterations: 25; 10-14x faster,
+  # recall unchanged on the measured pairs: README, Performance). config/paper.yaml and
+  # config/paper-classical.yaml run the authors' way (stall_iterations: 0, the default).
+  icp_p2p: {adapter: icp, params: {estimation: point_to_point, stall_iterations: 25}}
+  icp_p2plane: {adapter: icp, params: {estimation: point_to_plane, stall_iterations: 25}}
+  gicp: {adapter: gicp, params: {stall_iterations: 25}}
   # The same GICP through small_gicp (faster).
   gicp_small: {adapter: gicp_small}
   # FPFH + Open3D RANSAC: 50k iterations, n = 3, no early stop, 1.5 m.
@@ -192,3 +196,18 @@ methods:
     weights: models/bathynn-cpu.pt
     weights_sha256: 53dd71fc8003907ee70ad197c6943e7763a9785fa228efdee21fbd4332f0505c
     profile: cpu
+  # HeightNet (ours, not in the paper): plane-removed 2 m height maps, a 2-D U-Net's cell
+  # descriptors, mutual-NN cell matches + 4-DoF RANSAC (3 hypotheses verified on the heights),
+  # then gicp_small from the coarse estimate (fine: none for the coarse stage alone).
+  heightnet:
+    adapter: heightnet
+    weights: models/heightnet-cpu.pt
+    weights_sha256: a65468461862effa37d3fe0df301067f7c19a817497241157dffda8d0e130828
+    profile: cpu
+  # Two-stage (adapter two_stage): a coarse method's estimate refined by a fine one, each
+  # stage a method configured above (its params, weights and profile apply); the coarse
+  # stage's matches are scored for IR/FMR. The README's "Two-stage registration" compares
+  # them with their stages alone. predator_4dof and bathynn_4dof + gicp_small are left out:
+  # their coarse stage alone costs 4-5x fcgf_4dof's per pair.
+  fpfh_4dof_gicp: {adapter: two_stage, params: {coarse: fpfh_4dof, fine: gicp_small}}
+  fcgf_4dof_gicp: {adapter: two_stage, params: {coarse: fcgf_4dof, fine: gicp_small}}

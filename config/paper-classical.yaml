@@ -38,3 +38,6 @@ methods:
   gicp_small: {adapter: gicp_small}
   fpfh: {adapter: fpfh}
   fpfh_4dof: {adapter: fpfh_4dof}
+  # Two-stage (adapter two_stage): fpfh_4dof's estimate refined by gicp_small (each stage
+  # names a configured method above, whose params apply).
+  fpfh_4dof_gicp: {adapter: two_stage, params: {coarse: fpfh_4dof, fine: gicp_small}}

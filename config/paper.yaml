@@ -45,7 +45,11 @@ methods:
   gicp_small: {adapter: gicp_small}
   fpfh: {adapter: fpfh}
   fpfh_4dof: {adapter: fpfh_4dof}
+  # Two-stage (adapter two_stage): fpfh_4dof's estimate refined by gicp_small (each stage
+  # names a configured method above, whose params apply).
+  fpfh_4dof_gicp: {adapter: two_stage, params: {coarse: fpfh_4dof, fine: gicp_small}}
   fcgf: {adapter: fcgf, train: {profile: full}}
   dgr: {adapter: dgr, features_from: fcgf, train: {profile: full}}
   predator: {adapter: predator, train: {profile: full}}
   bathynn: {adapter: bathynn, train: {profile: full}}
+  heightnet: {adapter: heightnet, train: {profile: full}}

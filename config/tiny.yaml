@@ -43,6 +43,8 @@ methods:
   # 5,000 RANSAC iterations instead of 50,000: speed only
   fpfh: {adapter: fpfh, params: {ransac_iterations: 5000}}
   fpfh_4dof: {adapter: fpfh_4dof}
+  # two_stage with a learned coarse stage (the fcgf below) and gicp_small as the fine one
+  fcgf_gicp: {adapter: two_stage, params: {coarse: fcgf, fine: gicp_small}}
   # the tiny training profiles, one epoch (the default config uses the model zoo, models/)
   fcgf: {adapter: fcgf, train: {profile: tiny, epochs: 1}, params: {ransac_iterations: 5000}}
   # 5,000 safeguard RANSAC iterations instead of 80,000: speed only
@@ -52,3 +54,4 @@ methods:
              params: {ransac_iterations: 5000}}
   bathynn: {adapter: bathynn, train: {profile: tiny, epochs: 1},
             params: {ransac_iterations: 5000}}
+  heightnet: {adapter: heightnet, train: {profile: tiny, epochs: 1}}

@@ -134,3 +134,4 @@ methods:
   dgr: {adapter: dgr, features_from: fcgf, train: {profile: cpu}}
   predator: {adapter: predator, train: {profile: cpu}}
   bathynn: {adapter: bathynn, train: {profile: cpu}}
+  heightnet: {adapter: heightnet, train: {profile: cpu}}

@@ -43,6 +43,20 @@ def test_shipped_configs_are_valid(path):
     assert cfg["submaps"]["pings_per_submap"] == 100
 
 
+def test_fast_overlay_changes_only_the_open3d_stall_stop():
+    base = ROOT / "config" / "paper-classical.yaml"
+    fast = yaml.safe_load((ROOT / "config" / "paper-classical-fast.yaml").read_text())
+    faithful, merged = load_config(base), load_config(base, overrides=fast)
+    assert merged["survey"]["name"] == "dotson-sim-paper-classical-fast"
+    assert merged["pairs"] == faithful["pairs"] and merged["simulator"] == faithful["simulator"]
+    assert merged["methods"].keys() == faithful["methods"].keys()
+    for name, spec in merged["methods"].items():
+        params = dict(spec.get("params") or {})
+        stall = params.pop("stall_iterations", 0)
+        assert stall == (25 if name in ("icp_p2p", "icp_p2plane", "gicp") else 0)
+        assert params == dict(faithful["methods"][name].get("params") or {})
+
+
 def test_misspelt_key_is_named():
     raw = _raw()
     raw["pairs"]["crop_kepe"] = 0.7
@@ -124,7 +138,8 @@ def test_pair_splits_include_training_only_for_learned_methods():
         "val": [0.4, 0.6, 0.8, 1.0],
     }
     raw = _raw(TINY)
-    for m in ("fcgf", "dgr", "predator", "bathynn"):
+    # (and fcgf_gicp, the two-stage method whose coarse stage is fcgf)
+    for m in ("fcgf", "dgr", "predator", "bathynn", "heightnet", "fcgf_gicp"):
         del raw["methods"][m]
     assert pair_splits(check_config(validate_schema(raw))) == {"test": [0.2, 0.6, 1.0]}
 

@@ -54,4 +54,4 @@ def test_dag_uses_the_weights_instead_of_training(weights, tmp_path):
     trained = re.findall(r"rule train_model:.*?wildcards: survey=tiny-sim, method=(\w+)", out,
                          re.S)  # fmt: skip
     # DGR still trains, on the imported FCGF's features (and the other learned methods)
-    assert sorted(trained) == ["bathynn", "dgr", "predator"]
+    assert sorted(trained) == ["bathynn", "dgr", "heightnet", "predator"]

@@ -105,7 +105,7 @@ def test_tiny_run_outputs(tiny_run):
         assert (res / "pairs" / "val" / f"overlap~{r}" / "pairs.parquet").is_file()
     # training draws its pairs afresh from the submaps (training.augment: fresh)
     assert not (res / "pairs" / "train").exists()
-    for m in ("fcgf", "dgr", "predator", "bathynn"):
+    for m in ("fcgf", "dgr", "predator", "bathynn", "heightnet"):
         for f in ("checkpoint.pt", "config.json", "train_log.csv", "train_log.png",
                   "provenance.json"):  # fmt: skip
             assert (res / "models" / m / f).is_file(), (m, f)
@@ -145,7 +145,7 @@ def test_tiny_run_summary_values(tiny_run):
     # the null baseline is misaligned, the ground truth aligned: consistency tells them apart
     assert (null.set_index("overlap")["consistency"] > gt["consistency"] + 0.5).all()
     # feature methods are scored on IR/FMR
-    for m in ("fpfh", "fpfh_4dof", "fcgf", "dgr", "predator", "bathynn"):
+    for m in ("fpfh", "fpfh_4dof", "fcgf", "dgr", "predator", "bathynn", "heightnet"):
         assert summary[summary["method"] == m]["fmr"].notna().all(), m
     assert summary[summary["method"] == "gicp"]["fmr"].isna().all()
     gicp = summary[summary["method"] == "gicp"].set_index("overlap")

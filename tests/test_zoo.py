@@ -49,8 +49,9 @@ def test_shipped_models_match_their_index_and_load_into_the_cpu_profiles():
     assert total <= 30 * 2**20
     assert len(check_zoo(ZOO)) == len(index)
     cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
-    assert {e["method"] for e in index.values()} == {"fcgf", "dgr", "predator", "bathynn"}
-    for m in ("fcgf", "dgr", "predator", "bathynn"):  # the default benchmark uses the zoo
+    learned = ("fcgf", "dgr", "predator", "bathynn", "heightnet")
+    assert {e["method"] for e in index.values()} == set(learned)
+    for m in learned:  # the default benchmark uses the zoo
         spec = cfg["methods"][m]
         e = index[f"{m}-cpu"]
         assert spec["weights"] == f"models/{e['file']}"

@@ -28,7 +28,9 @@ __all__ = [
     "learned_methods",
     "load_config",
     "method_params",
+    "model_checkpoint",
     "pair_splits",
+    "stage_methods",
     "validate_schema",
 ]
 
@@ -70,9 +72,81 @@ def validate_schema(config: dict) -> dict:
 
 
 def method_params(config: dict, method: str) -> dict:
-    """The resolved parameters of one configured method (adapter defaults + overrides)."""
+    """The resolved parameters of one configured method (adapter defaults + overrides).
+
+    For a ``two_stage`` method each stage becomes its stage spec (``{method, adapter,
+    params, model}``, :mod:`mbesreg.methods.two_stage`): a stage naming a configured method
+    takes that method's adapter, resolved parameters and, if learned, its checkpoint
+    (:func:`model_checkpoint`); another name is an adapter with ``<stage>_params``.
+    Raises :class:`ConfigError` naming the key.
+    """
     spec = config["methods"][method]
-    return resolve_params(spec["adapter"], spec.get("params"))
+    params = resolve_params(spec["adapter"], spec.get("params"))
+    if spec["adapter"] == "two_stage":
+        params = _two_stage_params(config, method, params)
+    return params
+
+
+def model_checkpoint(config: dict, method: str) -> str:
+    """The checkpoint the workflow trains or imports for a learned method (the path of
+    ``model_of`` in workflow/rules/common.smk)."""
+    return f"results/{config['survey']['name']}/models/{method}/checkpoint.pt"
+
+
+def stage_methods(config: dict, method: str) -> list[str]:
+    """The configured methods a ``two_stage`` method's stages name (empty for others)."""
+    spec = config["methods"][method]
+    if spec["adapter"] != "two_stage":
+        return []
+    params = spec.get("params") or {}
+    return [params[s] for s in ("coarse", "fine") if params.get(s) in config["methods"]]
+
+
+def _two_stage_params(config: dict, method: str, params: dict) -> dict:
+    from .methods import two_stage
+
+    methods, out = config["methods"], dict(params)
+    for stage in two_stage.STAGES:
+        key = f"config key methods.{method}.params.{stage}"
+        name = params.get(stage)
+        if not isinstance(name, str):
+            raise ConfigError(f"{key}: name a configured method or an adapter (got {name!r})")
+        if name in methods:
+            if params.get(f"{stage}_params"):
+                raise ConfigError(
+                    f"config key methods.{method}.params.{stage}_params: {stage} names the "
+                    f"configured method {name!r}, whose own params apply; set them there"
+                )
+            s = methods[name]
+            if s["adapter"] == "two_stage":
+                raise ConfigError(f"{key}: {name!r} is itself a two_stage method")
+            try:
+                learned = adapter_info(s["adapter"]).learned
+                stage_params = resolve_params(s["adapter"], s.get("params"))
+            except ValueError as e:
+                raise ConfigError(f"{key}: method {name!r}: {e}") from e
+            out[stage] = {
+                "method": name,
+                "adapter": s["adapter"],
+                "params": stage_params,
+                "model": model_checkpoint(config, name) if learned else None,
+            }
+        else:
+            try:
+                adapter_info(name)
+            except AdapterError as e:
+                raise ConfigError(
+                    f"{key}: {name!r} is not a configured method, nor an adapter ({e})"
+                ) from e
+            out[stage] = {"method": None, "adapter": name, "params": {}, "model": None}
+    try:
+        two_stage.check_params(out)
+        for stage in two_stage.STAGES:
+            out[stage] = two_stage.stage_spec(out, stage)
+    except ValueError as e:
+        raise ConfigError(f"config key methods.{method}.params: {e}") from e
+    out["coarse_params"], out["fine_params"] = {}, {}
+    return out
 
 
 def learned_methods(config: dict) -> list[str]:
@@ -187,6 +261,8 @@ def check_config(config: dict) -> dict:
             check_adapter_params(adapter, params)
         except AdapterError as e:
             raise ConfigError(f"config key methods.{name}.params: {e}") from e
+        if adapter == "two_stage":
+            method_params(config, name)  # the stages: ConfigError naming the key
         _check_external(config, name, spec, info.external)
         if not info.learned:
             for key in ("weights", "features_from"):

@@ -20,6 +20,7 @@ from mbesreg.config import (
     learned_methods,
     method_params,
     pair_splits,
+    stage_methods,
 )
 from mbesreg.evaluate import predictions_sha256
 from mbesreg.methods import adapter_source_hash
@@ -196,23 +197,31 @@ def predict_inputs(wildcards):
     }
     if wildcards.method in LEARNED:
         inputs["model"] = model_of(wildcards.method)
+    stage_models = [model_of(m) for m in stage_methods(config, wildcards.method) if m in LEARNED]
+    if stage_models:  # a two_stage method's learned stages (their paths are in its params)
+        inputs["stage_models"] = stage_models
     return inputs
 
 
 def method_spec(wildcards):
     """Adapter, resolved parameters and adapter code hash: a change reruns this method only."""
     spec = config["methods"][wildcards.method]
-    return canonical(
-        {
-            "adapter": spec["adapter"],
-            "params": method_params(config, wildcards.method),
-            "code": adapter_source_hash(spec["adapter"]),
-        }
-    )
+    params = method_params(config, wildcards.method)
+    out = {
+        "adapter": spec["adapter"],
+        "params": params,
+        "code": adapter_source_hash(spec["adapter"]),
+    }
+    if spec["adapter"] == "two_stage":  # the stages' adapter code too
+        out["stages"] = [adapter_source_hash(params[s]["adapter"]) for s in ("coarse", "fine")]
+    return canonical(out)
 
 
 def gpu_of(wildcards):
-    return 1 if wildcards.method in LEARNED and config["benchmark"]["device"] != "cpu" else 0
+    learned = wildcards.method in LEARNED or any(
+        m in LEARNED for m in stage_methods(config, wildcards.method)
+    )
+    return 1 if learned and config["benchmark"]["device"] != "cpu" else 0
 
 
 def metric_entries(method, survey=None):

@@ -47,13 +47,17 @@ $defs:
         pattern: "^[A-Za-z_][A-Za-z0-9_]*([.][A-Za-z_][A-Za-z0-9_]*)*(:[A-Za-z_][A-Za-z0-9_]*)?$"
         description: >
           a built-in adapter ("null", gt, icp, gicp, gicp_small, fpfh, fpfh_4dof, fcgf, dgr,
-          predator, bathynn, external), the name of an entry point in the group
-          mbesreg.methods, or an importable module path (pkg.module or pkg.module:function)
+          predator, bathynn, heightnet, external, two_stage), the name of an entry point in
+          the group mbesreg.methods, or an importable module path (pkg.module or
+          pkg.module:function)
           implementing the adapter API of mbesreg.methods.base (checked by mbesreg.config)
       params:
         type: object
         default: {}
-        description: overrides of the adapter's DEFAULTS (checked by mbesreg.config)
+        description: >
+          overrides of the adapter's DEFAULTS (checked by mbesreg.config); two_stage takes
+          coarse and fine (each a configured method's name, or an adapter name with
+          coarse_params / fine_params) and on_coarse_failure (fine_from_identity or fail)
       train:
         type: object
         default: {}

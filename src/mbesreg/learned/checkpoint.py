@@ -48,7 +48,7 @@ __all__ = [
 CHECKPOINT_FORMAT = "mbesreg.learned/1"
 
 #: Methods whose checkpoints this module rebuilds (each a package under mbesreg.learned).
-LEARNED_PACKAGES = ("fcgf", "dgr", "predator", "bathynn")
+LEARNED_PACKAGES = ("fcgf", "dgr", "predator", "bathynn", "heightnet")
 
 
 class ChecksumError(ValueError):
@@ -171,7 +171,7 @@ def load_model(
     path: str | Path, device: str | torch.device = "cpu", *, sha256: str | None = None
 ) -> nn.Module:
     """Load a model object (FCGF :class:`~mbesreg.learned.fcgf.ResUNet`,
-    :class:`~mbesreg.learned.dgr.DGRModel`, Predator, BathyNN) from our checkpoint or one
+    :class:`~mbesreg.learned.dgr.DGRModel`, Predator, BathyNN, HeightNet) from our checkpoint or one
     of the authors' formats (see the module docstring).
 
     Args:

@@ -68,8 +68,9 @@ class AdapterInfo:
     and FMR are scored). ``learned``: a built-in learned method (a ``train`` rule or
     ``weights`` give its checkpoint). ``loads_model``: an external adapter's
     ``load_model(params, device)`` runs once per worker and its value reaches ``register``
-    as ``context.model``. ``external``: predictions made elsewhere, read from files (no
-    prediction jobs). ``builtin``: one of :data:`ADAPTERS`.
+    as ``context.model`` (also the built-in ``two_stage``, which loads its stages'
+    models). ``external``: predictions made elsewhere, read from files (no prediction
+    jobs). ``builtin``: one of :data:`ADAPTERS`.
     """
 
     module: str
@@ -100,7 +101,10 @@ ADAPTERS: dict[str, AdapterInfo] = {
     "dgr": AdapterInfo("mbesreg.methods.dgr", feature_based=True, learned=True),
     "predator": AdapterInfo("mbesreg.methods.predator", feature_based=True, learned=True),
     "bathynn": AdapterInfo("mbesreg.methods.bathynn", feature_based=True, learned=True),
+    "heightnet": AdapterInfo("mbesreg.methods.heightnet", feature_based=True, learned=True),
     "external": AdapterInfo("mbesreg.methods.external", external=True),
+    # its stages' models are loaded by its own load_model(params, device) (loads_model)
+    "two_stage": AdapterInfo("mbesreg.methods.two_stage", loads_model=True),
 }
 
 

@@ -1,0 +1,142 @@
+"""HeightNet adapter: height-map descriptors, 4-DoF RANSAC, GICP refinement.
+
+Per cloud (``context.model`` from :func:`load_model`): a plane-removed height map on the
+model's grid (2 m cells for the shipped profiles) and a unit descriptor per occupied cell
+(:mod:`mbesreg.learned.heightnet`). The cells are matched (mutual nearest neighbours), a
+4-DoF (yaw + translation) RANSAC on the matched cells' keypoints (cell centre x, y, mean z)
+gives up to ``n_hypotheses`` hypotheses (each rerun on the matches the earlier ones left),
+the one whose moved source cells agree best in height with the reference map is the coarse
+``T_ref_src``, and ``fine: gicp_small`` refines it (``T = T_fine @
+T_coarse``; ``fine: none`` returns the coarse one). See
+:mod:`mbesreg.learned.heightnet.pose` for every parameter.
+
+Result: ``status`` ``"ok"``; ``"no_consensus"`` (identity) when no RANSAC hypothesis has
+``min_inliers`` inliers, ``"no_correspondences"`` without matches. The
+diagnostics keep the coarse estimate (``T_ref_src_coarse``, row-major 16 values,
+``yaw_coarse_deg``), the match and inlier counts, the fine stage's status and step, and the
+stage times. ``corr_src`` / ``corr_ref`` (for IR / FMR) are the mutual-NN cell matches,
+each cell represented by its input point nearest the mean xy of the cell's points.
+``threads`` sets ``torch.set_num_threads`` for the call (restored afterwards) and the
+GICP's threads.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mbesreg.methods._torch import torch_threads
+from mbesreg.methods.base import MethodContext, MethodResult, with_defaults
+
+__all__ = ["DEFAULTS", "FEATURE_BASED", "LEARNED", "features", "load_model", "register"]
+
+LEARNED = True
+FEATURE_BASED = True
+
+
+#: Registration parameters and their defaults (what they do: :mod:`mbesreg.learned.heightnet.pose`).
+DEFAULTS: dict = {
+    # descriptor matching of the occupied cells: mutual (mutual nearest neighbours), knn
+    # (the feature_knn nearest reference cells of every source cell) or both (hypotheses
+    # from each set, verified together)
+    "matching": "mutual",
+    "feature_knn": 3,
+    # ransac_4dof on the matched cells' keypoints (cell centre x, y; mean z)
+    "inlier_distance_m": 2.0,
+    "checker_horizontal_m": 2.0,
+    "checker_vertical_m": 1.0,
+    "min_separation_m": 10.0,
+    "inlier_cell_m": 4.0,
+    "confidence": 0.999,
+    "max_iterations": 100_000,
+    "min_inliers": 6,
+    # hypotheses: RANSAC reruns on the matches left over by the earlier ones; the one whose
+    # moved source cells agree best in height with the reference map (cells within
+    # verify_agree_m minus cells beyond verify_disagree_m) is kept
+    "n_hypotheses": 3,
+    "verify_agree_m": 0.5,
+    "verify_disagree_m": 1.5,
+    # fine stage: gicp_small from the coarse estimate (first fine_wide_iterations at
+    # fine_wide_distance_m, then up to fine_max_iterations at 1.5 m), or none; a fine step larger
+    # than fine_max_shift_m / fine_max_rotation_deg is rejected (the coarse estimate kept)
+    "fine": "gicp_small",
+    "fine_wide_distance_m": 4.0,
+    "fine_wide_iterations": 50,
+    "fine_max_iterations": 100,
+    "fine_max_shift_m": 10.0,
+    "fine_max_rotation_deg": 5.0,
+}
+
+
+def _model(context: MethodContext | None):
+    from mbesreg.learned.heightnet import HeightNet
+
+    model = context.model if context is not None else None
+    if not isinstance(model, HeightNet):
+        raise TypeError(
+            "heightnet needs context.model = a HeightNet model from "
+            "mbesreg.methods.heightnet.load_model"
+        )
+    return model
+
+
+def check_params(params: dict) -> None:
+    """Raise ``ValueError`` for an unknown ``matching`` or ``fine`` value."""
+    if params.get("matching", "mutual") not in ("mutual", "knn", "both"):
+        raise ValueError(f"matching must be mutual, knn or both, got {params['matching']!r}")
+    if params.get("fine", "gicp_small") not in ("gicp_small", "none"):
+        raise ValueError(f"fine must be gicp_small or none, got {params['fine']!r}")
+
+
+def register(
+    points_src: np.ndarray,
+    points_ref: np.ndarray,
+    params: dict | None,
+    *,
+    threads: int = 1,
+    context: MethodContext | None = None,
+) -> MethodResult:
+    """Register ``points_src`` onto ``points_ref`` ((N, 3) metres, pair frame) with HeightNet."""
+    from mbesreg.learned.heightnet.pose import match_cells, register_pair
+
+    p = with_defaults("heightnet", DEFAULTS, params)
+    check_params(p)
+    model = _model(context)
+    seed = int(context.seed) if context is not None else 0
+    with torch_threads(threads):
+        out = register_pair(
+            model,
+            np.asarray(points_src, dtype=np.float64),
+            np.asarray(points_ref, dtype=np.float64),
+            p,
+            seed=seed,
+            threads=threads,
+        )
+        ds, dr = out["d_src"], out["d_ref"]
+        if p["matching"] in ("mutual", "both"):
+            mi, mj = out["matches"]  # the mutual matches come first
+        else:
+            mi, mj = match_cells(ds.features, dr.features, "mutual")
+    diag = out["diagnostics"]
+    return MethodResult(
+        T_ref_src_pred=out["T_ref_src"],
+        status=out["status"],
+        iterations=diag.get("ransac_iterations"),
+        fitness=diag["n_inliers_coarse"] / max(diag["n_matches"], 1),
+        corr_src=ds.hmap.cell_point[mi],
+        corr_ref=dr.hmap.cell_point[mj],
+        diagnostics=diag,
+    )
+
+
+def load_model(path, params: dict | None = None, device: str = "auto"):
+    """The trained model for :func:`register` (:func:`mbesreg.learned.checkpoint.load_model`)."""
+    from mbesreg.learned.checkpoint import load_model as _load
+
+    return _load(path, device)
+
+
+def features(points: np.ndarray, params: dict | None, context: MethodContext | None = None):
+    """(N, 32) per-point HeightNet descriptors (each point gets its cell's), for figures."""
+    from mbesreg.learned.heightnet.infer import point_features
+
+    return point_features(_model(context), np.asarray(points, dtype=np.float64))
