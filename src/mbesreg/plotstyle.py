@@ -66,8 +66,8 @@ class MethodStyle:
 BASELINES: tuple[str, ...] = ("gt", "null")
 
 #: Fixed styles of the methods the benchmark ships (adapter names), of the paper's learned
-#: methods and of the default config's 4-DoF variants of them, keyed by method name. gt and
-#: null are neutral: black dashed, grey dotted.
+#: methods, of the default config's 4-DoF variants of them and of its two-stage methods,
+#: keyed by method name. gt and null are neutral: black dashed, grey dotted.
 KNOWN_STYLES: dict[str, MethodStyle] = {
     "gt": MethodStyle("black", None, "--", "GT", zorder=2.0),
     "null": MethodStyle("#7f7f7f", None, ":", "Null (identity)", zorder=2.0),
@@ -84,6 +84,11 @@ KNOWN_STYLES: dict[str, MethodStyle] = {
     "fcgf_4dof": MethodStyle("#2ca02c", "D", "--", "FCGF (4-DoF)"),
     "predator_4dof": MethodStyle("#9467bd", "X", "--", "Predator (4-DoF)"),
     "bathynn_4dof": MethodStyle("#e377c2", "*", "--", "BathyNN (4-DoF)"),
+    # not in the paper: HeightNet, and the default config's two-stage methods (their coarse
+    # stage's colour, dash-dotted)
+    "heightnet": MethodStyle("#b8860b", "h", "-", "HeightNet"),
+    "fpfh_4dof_gicp": MethodStyle("#8c564b", "<", "-.", "FPFH (4-DoF) + GICP"),
+    "fcgf_4dof_gicp": MethodStyle("#2ca02c", "D", "-.", "FCGF (4-DoF) + GICP"),
 }
 
 #: Colours handed, in order, to method names without a fixed style.
