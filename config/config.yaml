@@ -202,7 +202,7 @@ methods:
   heightnet:
     adapter: heightnet
     weights: models/heightnet-cpu.pt
-    weights_sha256: a65468461862effa37d3fe0df301067f7c19a817497241157dffda8d0e130828
+    weights_sha256: f5eb4c9b18d6f4bef41eceebb70f03a8bcae2aee7d4b3db52bc863af58b6c3ec
     profile: cpu
   # Two-stage (adapter two_stage): a coarse method's estimate refined by a fine one, each
   # stage a method configured above (its params, weights and profile apply); the coarse

@@ -57,6 +57,18 @@ def test_fast_overlay_changes_only_the_open3d_stall_stop():
         assert params == dict(faithful["methods"][name].get("params") or {})
 
 
+def test_two_stage_learned_overlay_adds_only_two_stage_methods():
+    extra = yaml.safe_load((ROOT / "config" / "two-stage-learned.yaml").read_text())
+    default, merged = load_config(DEFAULT), load_config(DEFAULT, overrides=extra)
+    added = merged["methods"].keys() - default["methods"].keys()
+    assert added == {"dgr_gicp", "predator_4dof_gicp", "bathynn_4dof_gicp"}
+    assert all(merged["methods"][m] == default["methods"][m] for m in default["methods"])
+    for name in added:
+        params = merged["methods"][name]["params"]
+        assert merged["methods"][name]["adapter"] == "two_stage"
+        assert params["coarse"] in default["methods"] and params["fine"] == "gicp_small"
+
+
 def test_misspelt_key_is_named():
     raw = _raw()
     raw["pairs"]["crop_kepe"] = 0.7
