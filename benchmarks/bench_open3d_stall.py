@@ -51,10 +51,14 @@ def _levels(results: Path | None, tmp: Path):
     if results is None:
         return default_test_pairs(tmp)
     base = Path(results) / "pairs" / "test"
-    return [
+    found = [r for r in LEVELS if (base / f"overlap~{r}" / "pairs.parquet").is_file()]
+    if not found:
+        raise SystemExit(f"{base}: no test pairs (run the workflow's pairs rule first)")
+    opened = [
         open_pairs(base / f"overlap~{r}" / "pairs.parquet", base / f"overlap~{r}" / "clouds.zarr")
-        for r in LEVELS
-    ], str(base)
+        for r in found
+    ]
+    return opened, f"{base}, levels {', '.join(found)}"
 
 
 def _rows(n: int, n_pairs: int | None):

@@ -130,11 +130,13 @@ methods:
   gt: {adapter: gt}
   # Open3D ICP from identity: 1.5 m, at most 2000 iterations (not in the paper; the
   # authors' code). Open3D GICP: 1.5 m, at most 2000 iterations, 20-NN, eps 1e-3. Unlike the
-  # authors' single 2000-iteration call, this quick benchmark stops them once 25 iterations
-  # move the estimate by less than 1 cm and 0.02 deg (stall_iterations: 25; 10-14x faster,
-  # recall unchanged on the measured pairs: README, Performance). config/paper.yaml and
-  # config/paper-classical.yaml run the authors' way (stall_iterations: 0, the default).
-  icp_p2p: {adapter: icp, params: {estimation: point_to_point, stall_iterations: 25}}
+  # authors' single 2000-iteration call, this quick benchmark stops point-to-plane ICP and
+  # GICP once 25 iterations move the estimate by less than 1 cm and 0.02 deg
+  # (stall_iterations: 25; 3-8x less time in total here, recall unchanged on the measured
+  # pairs: README, Performance; point-to-point ICP stops early on its own and would only
+  # get slower). config/paper.yaml and config/paper-classical.yaml run them the authors'
+  # way (stall_iterations: 0, the default).
+  icp_p2p: {adapter: icp, params: {estimation: point_to_point}}
   icp_p2plane: {adapter: icp, params: {estimation: point_to_plane, stall_iterations: 25}}
   gicp: {adapter: gicp, params: {stall_iterations: 25}}
   # The same GICP through small_gicp (faster).
