@@ -176,11 +176,12 @@ class Trainer:
 
     A recipe subclasses it and implements :meth:`build` (``self.model``, ``self.optimizer``,
     ``self.scheduler``), :meth:`train_step` (one optimiser step on a batch of pairs, setting
-    ``self.stepped``), :meth:`validate` (a dict with at least ``val_fmr`` and ``val_ir``)
-    and :meth:`selection_key` (larger is better); optionally :meth:`end_epoch` and
-    :meth:`prepare_params`. It gets ``self.p`` (the resolved parameters), ``self.device``,
-    ``self.gen`` (a torch generator for sampling) and ``self.np_rng`` (a numpy generator),
-    both seeded from ``seed`` and saved with the state.
+    ``self.stepped``; :meth:`optimizer_step` does the usual one), :meth:`validate` (a dict
+    with at least ``val_fmr`` and ``val_ir``) and :meth:`selection_key` (larger is better);
+    optionally :meth:`end_epoch` (default: step ``self.scheduler`` once per epoch after the
+    first optimiser step) and :meth:`prepare_params`. It gets ``self.p`` (the resolved
+    parameters), ``self.device``, ``self.gen`` (a torch generator for sampling) and
+    ``self.np_rng`` (a numpy generator), both seeded from ``seed`` and saved with the state.
     """
 
     method = ""
@@ -430,8 +431,17 @@ class Trainer:
             "log": self.rows,
         }
 
+    def optimizer_step(self, loss: torch.Tensor) -> None:
+        """Zero the gradients, backpropagate ``loss``, step the optimiser, mark ``stepped``."""
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        self.stepped = True
+
     def end_epoch(self) -> None:
-        pass
+        """Step the per-epoch scheduler, once the optimiser has stepped (override for others)."""
+        if self.stepped:
+            self.scheduler.step()
 
 
 def nan_low(x: float) -> float:

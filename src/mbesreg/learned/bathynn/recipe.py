@@ -142,15 +142,8 @@ class BathyNNTrainer(Trainer):
         loss, _ = training_loss(self.model, src, ref, T, self.p, self.gen)
         if loss is None or not bool(torch.isfinite(loss)):
             return None
-        self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        self.optimizer.step()
-        self.stepped = True
+        self.optimizer_step(loss)
         return float(loss.item())
-
-    def end_epoch(self) -> None:
-        if self.stepped:
-            self.scheduler.step()
 
     @torch.no_grad()
     def validate(self) -> dict:

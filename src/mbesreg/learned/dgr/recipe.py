@@ -202,10 +202,6 @@ class DGRTrainer(Trainer):
             self.optimizer.zero_grad(set_to_none=True)
         return float(loss.item())
 
-    def end_epoch(self) -> None:
-        if self.stepped:
-            self.scheduler.step()
-
     def _val_item(self, i: int) -> dict:
         if i not in self._val_cache:
             pair = self.val_pairs[i]

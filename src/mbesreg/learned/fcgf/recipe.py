@@ -155,10 +155,7 @@ class FCGFTrainer(Trainer):
                 num_hn_samples=p["num_hn_samples_per_batch"],
                 generator=self.gen,
             )
-            self.optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            self.optimizer.step()
-            self.stepped = True
+            self.optimizer_step(loss)
             loss_value = float(loss.item())
             if p["scheduler"] == "onecycle":
                 self.scheduler.step()

@@ -152,15 +152,8 @@ class HeightNetTrainer(Trainer):
         if not losses:
             return None
         loss = torch.stack(losses).mean()
-        self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        self.optimizer.step()
-        self.stepped = True
+        self.optimizer_step(loss)
         return float(loss.item())
-
-    def end_epoch(self) -> None:
-        if self.stepped:
-            self.scheduler.step()
 
     @torch.no_grad()
     def validate(self) -> dict:

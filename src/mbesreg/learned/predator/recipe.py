@@ -210,10 +210,6 @@ class PredatorTrainer(Trainer):
         self.optimizer.zero_grad(set_to_none=True)
         return float(np.mean(values))
 
-    def end_epoch(self) -> None:
-        if self.stepped:
-            self.scheduler.step()
-
     @torch.no_grad()
     def validate(self) -> dict:
         self.model.eval()
