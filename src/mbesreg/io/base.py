@@ -103,6 +103,12 @@ class Reader:
             raise ReaderError(path, "file is empty")
         return size
 
+    @staticmethod
+    def _check_chunk(chunk_pings: int) -> None:
+        """``ValueError`` unless ``read``'s block size ``chunk_pings`` is at least 1."""
+        if chunk_pings < 1:
+            raise ValueError("chunk_pings must be >= 1")
+
     @classmethod
     def _scan_key(cls, path: Path) -> tuple[str, int, int]:
         """The cache key of a file's scan (resolved path, size, mtime); checks the file

@@ -300,8 +300,7 @@ class GSFReader(Reader):
 
     def read(self, path: Path, *, chunk_pings: int = 1000) -> Iterator[PingBlock]:
         path = Path(path)
-        if chunk_pings < 1:
-            raise ValueError("chunk_pings must be >= 1")
+        self._check_chunk(chunk_pings)
         scan = self._scan(path)
         if scan.n_pings == 0:
             raise ReaderError(path, "GSF file holds no swath bathymetry pings")

@@ -464,8 +464,7 @@ class KongsbergKmallReader(Reader):
 
     def read(self, path: Path, *, chunk_pings: int = 1000) -> Iterator[PingBlock]:
         path = Path(path)
-        if chunk_pings < 1:
-            raise ValueError("chunk_pings must be >= 1")
+        self._check_chunk(chunk_pings)
         scan = self._scan(path)
         if not scan.pings:
             raise ReaderError(path, self._no_mrz(scan))

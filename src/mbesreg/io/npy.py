@@ -105,8 +105,7 @@ class NpyPingsReader(Reader):
 
     def read(self, path: Path, *, chunk_pings: int = 1000) -> Iterator[PingBlock]:
         path = Path(path)
-        if chunk_pings < 1:
-            raise ValueError("chunk_pings must be >= 1")
+        self._check_chunk(chunk_pings)
         n_pings, n_beams, dtype, offset, complete = self._layout(path)
         if complete < n_pings:
             ping_bytes = n_beams * 3 * dtype.itemsize

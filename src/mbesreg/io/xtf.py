@@ -419,8 +419,7 @@ class XTFReader(Reader):
 
     def read(self, path: Path, *, chunk_pings: int = 1000) -> Iterator[PingBlock]:
         path = Path(path)
-        if chunk_pings < 1:
-            raise ValueError("chunk_pings must be >= 1")
+        self._check_chunk(chunk_pings)
         scan = self._scan(path)
         if scan.n_pings == 0:
             raise ReaderError(path, "XTF file holds no R2Sonic bathymetry packets (type 65/68)")
