@@ -63,12 +63,12 @@ DEFAULTS: dict[str, dict] = {
         "n_positives": 64,
     },
     "cpu": {
-        "epochs": 16,
+        "epochs": 30,
         "batch_size": 4,
         "max_pairs_per_epoch": 200,
         "max_points": None,
         "max_val_pairs": None,
-        "step_size_epochs": 6,
+        "step_size_epochs": 10,
     },
     "full": {
         "epochs": 40,
