@@ -1,5 +1,5 @@
-"""What the opt-in stall stop saves Open3D's GICP and point-to-plane ICP (information for
-performance target 4; no target of its own).
+"""What the stall stop saves Open3D's GICP and ICP, and its window test ``gicp_small``
+(information for performance target 4; no target of its own).
 
 Run as ``.venv/bin/python benchmarks/bench_open3d_stall.py [--pairs N] [--results DIR]``:
 on the default config's test pairs (every level, or N pairs of each, evenly spaced along
@@ -8,12 +8,13 @@ paper-scale ``results/dotson-sim-paper-classical``), single-threaded, in the sam
 of ``gicp``, ``icp`` point-to-plane and ``icp`` point-to-point twice: as the authors ran
 them (one call of 2000 iterations, Open3D's own convergence test) and with
 ``stall_iterations: 25`` (chunks of 25 iterations, stop when a chunk moved the estimate by
-less than 1 cm and 0.02 deg: ``config/paper-classical-fast.yaml``). Prints per method the
-mean and median runtime of both, the speed-up of the totals, the recall over all pairs of
-both (RRE < 5 deg, RTE < 10 m, a protocol failure counts as a miss), the number of pairs
-whose recall differs, the largest difference between the two runs' translations, and the
-paper-scale single-core hours of both (mean x 4720 pairs). :func:`run` returns one dict
-per method.
+less than 1 cm and 0.02 deg: ``config/paper-classical-fast.yaml``); and ``gicp_small`` with its per-chunk stall test
+alone (``stall_window_chunks: 0``) and with its defaults (the window test added). Prints
+per method (``--methods`` picks some) the mean and median runtime of both, the speed-up
+of the totals, the recall over all pairs of both (RRE < 5 deg, RTE < 10 m, a protocol
+failure counts as a miss), the number of pairs whose recall differs, the largest
+difference between the two runs' translations, and the paper-scale single-core hours of
+both (mean x 4720 pairs). :func:`run` returns one dict per method.
 """
 
 from __future__ import annotations
@@ -40,10 +41,31 @@ from mbesreg.pairs import open_pairs  # noqa: E402
 
 PAPER_TEST_PAIRS = 4720
 STALL = {"stall_iterations": 25}
+#: method: (adapter, its params, the reference run's and the stall run's further params,
+#: what the reference run is)
 METHODS = {
-    "gicp": ("gicp", {}),
-    "icp_p2plane": ("icp", {"estimation": "point_to_plane"}),
-    "icp_p2p": ("icp", {"estimation": "point_to_point"}),
+    "gicp": ("gicp", {}, {}, STALL, "the authors' 2000-iteration run"),
+    "icp_p2plane": (
+        "icp",
+        {"estimation": "point_to_plane"},
+        {},
+        STALL,
+        "the authors' 2000-iteration run",
+    ),
+    "icp_p2p": (
+        "icp",
+        {"estimation": "point_to_point"},
+        {},
+        STALL,
+        "the authors' 2000-iteration run",
+    ),
+    "gicp_small": (
+        "gicp_small",
+        {},
+        {"stall_window_chunks": 0},
+        {},
+        "the per-chunk stall test alone (stall_window_chunks 0)",
+    ),
 }
 
 
@@ -68,14 +90,19 @@ def _rows(n: int, n_pairs: int | None):
 
 
 def run(
-    n_pairs: int | None = None, *, results: Path | None = None, verbose: bool = False
+    n_pairs: int | None = None,
+    *,
+    results: Path | None = None,
+    methods: list[str] | None = None,
+    verbose: bool = False,
 ) -> list[dict]:
     """Both variants of every method on the same pairs; one summary dict per method."""
-    times = {m: {"authors": [], "stall": []} for m in METHODS}
-    hits = {m: {"authors": 0, "stall": 0} for m in METHODS}
-    flips = {m: 0 for m in METHODS}
-    shift = {m: 0.0 for m in METHODS}
-    iterations = {m: [] for m in METHODS}
+    chosen = {m: METHODS[m] for m in (methods or METHODS)}
+    times = {m: {"authors": [], "stall": []} for m in chosen}
+    hits = {m: {"authors": 0, "stall": 0} for m in chosen}
+    flips = {m: 0 for m in chosen}
+    shift = {m: 0.0 for m in chosen}
+    iterations = {m: [] for m in chosen}
     total = 0
     with tempfile.TemporaryDirectory() as tmp:
         levels, source = _levels(results, Path(tmp))
@@ -84,9 +111,9 @@ def run(
                 src, ref = np.asarray(data.src[j]), np.asarray(data.ref[j])
                 T_gt = data.T_ref_src_gt(j)
                 total += 1
-                for m, (adapter, extra) in METHODS.items():
+                for m, (adapter, extra, ref_more, stall_more, _) in chosen.items():
                     T, rec = {}, {}
-                    for variant, more in (("authors", {}), ("stall", STALL)):
+                    for variant, more in (("authors", ref_more), ("stall", stall_more)):
                         params = resolve_params(adapter, {**extra, **more})
                         res, dt = timed(get_adapter(adapter).register, src, ref, params)
                         times[m][variant].append(dt)
@@ -106,11 +133,12 @@ def run(
                               f"({iterations[m][-1]} iterations), translation difference "
                               f"{d:.3f} m", flush=True)  # fmt: skip
     out = []
-    for m in METHODS:
+    for m in chosen:
         a, s = (float(np.mean(times[m][v])) for v in ("authors", "stall"))
         out.append(
             {
                 "method": m,
+                "reference": chosen[m][4],
                 "pairs": total,
                 "source": source,
                 "mean_s": {"authors": a, "stall": s},
@@ -137,11 +165,13 @@ def main(argv=None) -> int:
     parser.add_argument(
         "--results", type=Path, default=None, help="results/<survey> whose test pairs to use"
     )
+    parser.add_argument("--methods", nargs="+", choices=list(METHODS), default=None, help="(all)")
     parser.add_argument("--verbose", action="store_true")
     args = parser.parse_args(argv)
-    for r in run(args.pairs, results=args.results, verbose=args.verbose):
+    rows = run(args.pairs, results=args.results, methods=args.methods, verbose=args.verbose)
+    for r in rows:
         print(
-            f"{r['method']} with stall_iterations 25 vs the authors' 2000-iteration run: "
+            f"{r['method']} with the stall stop vs {r['reference']}: "
             f"{r['speedup']:.1f}x faster in total (mean {r['mean_s']['stall']:.3f} s vs "
             f"{r['mean_s']['authors']:.3f} s per pair; median {r['median_s']['stall']:.3f} s vs "
             f"{r['median_s']['authors']:.3f} s, median {r['median_iterations_stall']:.0f}"

@@ -10,7 +10,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mbesreg.geometry import invert_transform, make_transform, rot_z, rotation_angle_deg
+from mbesreg.geometry import (
+    StallTest,
+    invert_transform,
+    make_transform,
+    rot_z,
+    rotation_angle_deg,
+)
 from mbesreg.methods import ADAPTERS, get_adapter, resolve_params
 from mbesreg.methods.base import MethodContext, MethodResult, protocol_success
 
@@ -125,7 +131,12 @@ def test_open3d_chunked_run_equals_one_call_and_stall_stop_ends_it(adapter, extr
     base = resolve_params(adapter, {**extra, "max_iterations": 40})
     one = get_adapter(adapter).register(src, ref, base)
     assert one.iterations is None  # Open3D does not report the count of a single call
-    never = {**base, "stall_iterations": 10, "stall_translation_m": -1.0}
+    never = {
+        **base,
+        "stall_iterations": 10,
+        "stall_translation_m": -1.0,
+        "stall_window_translation_m": -1.0,
+    }
     chunked = get_adapter(adapter).register(src, ref, never)
     np.testing.assert_allclose(chunked.T_ref_src_pred, one.T_ref_src_pred, rtol=0, atol=1e-6)
     assert chunked.iterations == 40
@@ -134,3 +145,44 @@ def test_open3d_chunked_run_equals_one_call_and_stall_stop_ends_it(adapter, extr
     stopped = get_adapter(adapter).register(src, ref, stall)
     assert stopped.diagnostics["stalled"] is True
     assert 10 <= stopped.iterations < 2000 and stopped.iterations % 10 == 0
+
+
+def _pose(t_x_m: float, yaw_deg: float = 0.0) -> np.ndarray:
+    T = np.eye(4)
+    a = np.deg2rad(yaw_deg)
+    T[:2, :2] = [[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]
+    T[0, 3] = t_x_m
+    return T
+
+
+def test_stall_test_fires_on_a_small_chunk_step():
+    """Per-chunk test: a 5 mm step stalls at 1 cm tolerance, a 2 cm step does not, and a
+    rotation above the angle tolerance keeps it running."""
+    stalled = StallTest(0.01, 0.02)
+    assert stalled(_pose(0.02)) is False
+    assert stalled(_pose(0.025)) is True  # 5 mm from the last estimate
+    assert StallTest(0.01, 0.02, T_init=_pose(1.0))(_pose(1.0, yaw_deg=0.03)) is False
+
+
+def test_stall_test_window_ends_jitter_but_not_a_slide():
+    """Jitter of +-3 cm per chunk about x = 5 m never passes the 1 cm chunk test; the window
+    of 4 chunks at 5 cm first compares two estimates of the jitter at the 5th chunk (the
+    4th is compared with the identity start, 4.97 m away), finds them equal and fires. A
+    steady slide of 3 cm per chunk (12 cm per window) never fires; with the window off the
+    jitter runs on."""
+    jitter = [_pose(5.0 + 0.03 * (-1) ** k) for k in range(8)]
+    window = StallTest(0.01, 0.02, window=4, window_translation_m=0.05, window_rotation_deg=0.05)
+    fired = [window(T) for T in jitter]
+    assert fired == [False, False, False, False, True, True, True, True]
+    slide = StallTest(0.01, 0.02, window=4, window_translation_m=0.05, window_rotation_deg=0.05)
+    assert not any(slide(_pose(0.03 * k)) for k in range(1, 40))
+    off = StallTest(0.01, 0.02)
+    assert not any(off(T) for T in jitter)
+
+
+def test_stall_test_from_params_reads_the_window():
+    params = resolve_params("gicp_small", {})
+    t = StallTest.from_params(params)
+    assert (t.window, t.window_translation_m, t.window_rotation_deg) == (4, 0.05, 0.05)
+    bare = {"stall_translation_m": 0.01, "stall_rotation_deg": 0.02}
+    assert StallTest.from_params(bare).window == 0

@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = [
+    "StallTest",
     "apply_transform",
     "as_matrix16",
     "from_matrix16",
@@ -17,6 +18,7 @@ __all__ = [
     "make_transform",
     "rot_z",
     "rotation_angle_deg",
+    "step_within",
 ]
 
 
@@ -66,6 +68,59 @@ def step_within(
         np.linalg.norm(step[:3, 3]) < translation_m
         and rotation_angle_deg(step[:3, :3]) < rotation_deg
     )
+
+
+class StallTest:
+    """The stall stop of the iterative adapters, fed the estimate after each chunk of
+    iterations (``T_ref_src``, 4x4).
+
+    It fires when the last chunk moved the estimate by less than ``translation_m`` and
+    ``rotation_deg`` (:func:`step_within`), or, with ``window`` > 0, when the estimate
+    ``window`` chunks back is within ``window_translation_m`` and ``window_rotation_deg`` of
+    the current one: updates that keep jittering about one pose by more than the per-chunk
+    tolerances (correspondences flickering across the distance cut-off) but go nowhere.
+    A steady slide moves farther than the window's tolerance and keeps running.
+    """
+
+    def __init__(
+        self,
+        translation_m: float,
+        rotation_deg: float,
+        *,
+        window: int = 0,
+        window_translation_m: float = 0.0,
+        window_rotation_deg: float = 0.0,
+        T_init: np.ndarray | None = None,
+    ):
+        self.translation_m = float(translation_m)
+        self.rotation_deg = float(rotation_deg)
+        self.window = int(window)
+        self.window_translation_m = float(window_translation_m)
+        self.window_rotation_deg = float(window_rotation_deg)
+        self.history = [np.eye(4) if T_init is None else np.asarray(T_init, dtype=np.float64)]
+
+    @classmethod
+    def from_params(cls, params: dict, T_init: np.ndarray | None = None) -> StallTest:
+        """From an adapter's ``stall_*`` parameters (``stall_window_chunks`` 0 if absent)."""
+        return cls(
+            params["stall_translation_m"],
+            params["stall_rotation_deg"],
+            window=int(params.get("stall_window_chunks", 0)),
+            window_translation_m=params.get("stall_window_translation_m", 0.0),
+            window_rotation_deg=params.get("stall_window_rotation_deg", 0.0),
+            T_init=T_init,
+        )
+
+    def __call__(self, T: np.ndarray) -> bool:
+        """Record the estimate after one more chunk; whether the run has stalled."""
+        T = np.asarray(T, dtype=np.float64)
+        self.history.append(T)
+        if step_within(self.history[-2], T, self.translation_m, self.rotation_deg):
+            return True
+        if self.window > 0 and len(self.history) > self.window:
+            back = self.history[-1 - self.window]
+            return step_within(back, T, self.window_translation_m, self.window_rotation_deg)
+        return False
 
 
 def as_matrix16(T: np.ndarray) -> np.ndarray:

@@ -29,7 +29,14 @@ def status_of(result, max_iterations: int | None = None) -> str:
 
 
 #: Parameters of the optional stall stop of the Open3D ICP/GICP adapters (0 = off).
-STALL_DEFAULTS = {"stall_iterations": 0, "stall_translation_m": 0.01, "stall_rotation_deg": 0.02}
+STALL_DEFAULTS = {
+    "stall_iterations": 0,
+    "stall_translation_m": 0.01,
+    "stall_rotation_deg": 0.02,
+    "stall_window_chunks": 0,
+    "stall_window_translation_m": 0.05,
+    "stall_window_rotation_deg": 0.05,
+}
 
 
 def run_in_chunks(step, params: dict):
@@ -39,31 +46,35 @@ def run_in_chunks(step, params: dict):
     returns Open3D's result. With ``params["stall_iterations"]`` 0 (the authors' way) it is
     one call of ``max_iterations``. Otherwise the iterations run in chunks of
     ``stall_iterations``, each from where the last ended, and stop when a chunk moved the
-    estimate by less than ``stall_translation_m`` and ``stall_rotation_deg`` (the same
-    test as ``gicp_small``), or at ``max_iterations``. Open3D keeps no state between
+    estimate by less than ``stall_translation_m`` and ``stall_rotation_deg``, or (with
+    ``stall_window_chunks`` > 0; off by default, on in ``gicp_small``) the last
+    ``stall_window_chunks`` chunks together by less than ``stall_window_translation_m`` and
+    ``stall_window_rotation_deg`` (:class:`~mbesreg.geometry.StallTest`, the test of
+    ``gicp_small``), or at ``max_iterations``. Open3D keeps no state between
     iterations but the transform (covariances and normals are fixed by the caller), so a
     chunked run that never stalls equals the single call (tested).
 
     Returns ``(result, iterations, stalled)``; ``iterations`` is ``None`` for a single call
     (Open3D does not report how many it ran).
     """
-    from ..geometry import step_within
+    from ..geometry import StallTest
 
     max_it = int(params["max_iterations"])
     chunk = int(params["stall_iterations"])
     if chunk <= 0:
         return step(np.eye(4), max_it), None, False
     T = np.eye(4)
+    stalled = StallTest.from_params(params, T)
     done = 0
     res = None
     while done < max_it:
         n = min(chunk, max_it - done)
         res = step(T, n)
         done += n
-        T_before, T = T, np.asarray(res.transformation)
+        T = np.asarray(res.transformation)
         if len(res.correspondence_set) == 0:
             break
-        if step_within(T_before, T, params["stall_translation_m"], params["stall_rotation_deg"]):
+        if stalled(T):
             return res, done, True
     return res, done, False
 

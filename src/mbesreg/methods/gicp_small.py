@@ -12,16 +12,21 @@ loose one (1 cm) also stops slow slides early (measured on the default test pair
 pair recalled by Open3D's GICP stopped 30 m short). The adapter therefore runs small_gicp
 in chunks of ``stall_iterations`` iterations, each starting where the last ended, and stops
 when a whole chunk moved the estimate by less than ``stall_translation_m`` and
-``stall_rotation_deg`` (stalled), when small_gicp's own test fires, or at
-``max_iterations``. Open3D's test (relative change of fitness and RMSE, 1e-6) rarely fires
-here either, so Open3D's GICP usually runs all 2000 iterations.
+``stall_rotation_deg``, or the last ``stall_window_chunks`` chunks together by less than
+``stall_window_translation_m`` and ``stall_window_rotation_deg`` (stalled:
+:class:`~mbesreg.geometry.StallTest`), when small_gicp's own test fires, or at
+``max_iterations``. The window test ends the runs that jitter about one pose by a few
+centimetres per chunk for all 2000 iterations (on paper-scale pairs: one pair in ten,
+half of the total time; their pose after 100-200 iterations was within 1-4 cm of the
+2000-iteration pose on the recalled ones). Open3D's test (relative change of fitness and
+RMSE, 1e-6) rarely fires here either, so Open3D's GICP usually runs all 2000 iterations.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from ..geometry import step_within
+from ..geometry import StallTest
 from .base import MethodResult
 
 DEFAULTS = {
@@ -33,6 +38,9 @@ DEFAULTS = {
     "stall_iterations": 25,
     "stall_translation_m": 0.01,
     "stall_rotation_deg": 0.02,
+    "stall_window_chunks": 4,
+    "stall_window_translation_m": 0.05,
+    "stall_window_rotation_deg": 0.05,
 }
 
 
@@ -47,6 +55,7 @@ def register(points_src, points_ref, params, *, threads=1, context=None) -> Meth
     small_gicp.estimate_covariances(src, num_neighbors=k, num_threads=threads)
     tree = small_gicp.KdTree(ref, num_threads=threads)
     T = np.eye(4)
+    stalled = StallTest.from_params(params, T)
     total = 0
     max_it = int(params["max_iterations"])
     status = "no_convergence"
@@ -64,7 +73,7 @@ def register(points_src, points_ref, params, *, threads=1, context=None) -> Meth
             rotation_epsilon=params["rotation_epsilon_rad"],
             translation_epsilon=params["translation_epsilon_m"],
         )
-        T_before, T = T, np.asarray(res.T_target_source)
+        T = np.asarray(res.T_target_source)
         total += max(int(res.iterations), 1)
         if res.num_inliers == 0:
             status = "no_correspondences"
@@ -72,8 +81,8 @@ def register(points_src, points_ref, params, *, threads=1, context=None) -> Meth
         if res.converged:
             status = "ok"
             break
-        if step_within(T_before, T, params["stall_translation_m"], params["stall_rotation_deg"]):
-            status = "ok"  # stalled: updates oscillate below the stall tolerances
+        if stalled(T):
+            status = "ok"  # stalled: updates jitter about one pose
             break
     n_in = int(res.num_inliers) if res is not None else 0
     return MethodResult(
