@@ -8,8 +8,9 @@ paper-scale ``results/dotson-sim-paper-classical``), single-threaded, in the sam
 of ``gicp``, ``icp`` point-to-plane and ``icp`` point-to-point twice: as the authors ran
 them (one call of 2000 iterations, Open3D's own convergence test) and with
 ``stall_iterations: 25`` (chunks of 25 iterations, stop when a chunk moved the estimate by
-less than 1 cm and 0.02 deg: ``config/paper-classical-fast.yaml``); and ``gicp_small`` with its per-chunk stall test
-alone (``stall_window_chunks: 0``) and with its defaults (the window test added). Prints
+less than 1 cm and 0.02 deg: ``config/paper-classical-fast.yaml``); and ``gicp_small``
+with its per-chunk stall test alone (``stall_window_chunks: 0``) and with its defaults
+(the window test added). Prints
 per method (``--methods`` picks some) the mean and median runtime of both, the speed-up
 of the totals, the recall over all pairs of both (RRE < 5 deg, RTE < 10 m, a protocol
 failure counts as a miss), the number of pairs whose recall differs, the largest

@@ -1,18 +1,25 @@
 """The whole default benchmark: wall time, peak memory, and the paper-scale estimate
 (performance targets 4 and 5).
 
-Run as ``.venv/bin/python benchmarks/bench_pipeline.py [--run]``. With ``--run`` it first
-runs the default benchmark (``snakemake --cores 2`` on config/config.yaml) in a temporary
-working directory and times it; without, it reads the last default run under
-``results/dotson-sim`` (the job times Snakemake's ``benchmark:`` files recorded).
+Run as ``.venv/bin/python benchmarks/bench_pipeline.py [--run] [--results DIR] [--rules]``.
+With ``--run`` it first runs the default benchmark (``snakemake --cores 2`` on
+config/config.yaml) in a temporary working directory and times it; without, it reads the
+last run under ``results/dotson-sim`` or ``--results results/<survey>`` (the job times
+Snakemake's ``benchmark:`` files recorded; a run's wall time is then the last job's end
+minus the first job's start).
 
 Prints one line per target:
 
-* the default benchmark's wall time (target < 10 minutes on 2 cores);
-* the paper-scale estimate: per method, the median registration time per pair (from the
-  predictions) x 4720 test pairs, plus the measured metrics cost per pair, summed over the
-  classical methods and divided by 2 cores (target < 1 hour);
+* the run's wall time (target < 10 minutes on 2 cores for the default benchmark);
+* the paper-scale estimate: per method, the mean registration time per pair (from the
+  predictions: the total, not the median, decides a run's length) x 4720 test pairs, plus
+  the measured metrics cost per pair, summed over the classical methods and divided by 2
+  cores (target < 1 hour);
 * the peak RSS of any job (target < 2 GB).
+
+``--rules`` also prints a Markdown table per rule (``predict_shard`` per method): jobs,
+summed job wall time, CPU time (core-hours), largest job RSS, and per method the mean,
+median and total registration time per pair.
 """
 
 from __future__ import annotations
@@ -44,7 +51,7 @@ def _wall_from_jobs(jobs: list[dict]) -> float:
     return max(j["end"] for j in jobs) - min(j["end"] - j["s"] for j in jobs)
 
 
-def run(do_run: bool = False) -> list[dict]:
+def run(do_run: bool = False, results_dir: Path | None = None) -> list[dict]:
     if do_run:
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()
@@ -57,12 +64,10 @@ def run(do_run: bool = False) -> list[dict]:
             results = Path(tmp) / "results" / "dotson-sim"
             out = _measure(results, wall, "measured now")
     else:
-        results = ROOT / "results" / "dotson-sim"
-        if not (results / "tables" / "summary.csv").is_file():
-            raise SystemExit(
-                "no default run under results/dotson-sim: run `make benchmark` or --run"
-            )
-        out = _measure(results, None, "from the last run's job records")
+        results = Path(results_dir) if results_dir else ROOT / "results" / "dotson-sim"
+        if not (results / "benchmarks").is_dir():
+            raise SystemExit(f"no run under {results}: run `make benchmark` or --run")
+        out = _measure(results, None, f"from the job records of {results}")
     return out
 
 
@@ -80,14 +85,14 @@ def _measure(results: Path, wall: float | None, how: str) -> list[dict]:
             continue
         df = pd.read_parquet(f, columns=["runtime_s"])
         n_scored += len(df)
-        per_method[m] = float(df["runtime_s"].median())
+        per_method[m] = float(df["runtime_s"].mean())
     metrics_per_pair = metrics_s / max(n_scored, 1) if n_scored else 0.0
     paper = {m: PAPER_TEST_PAIRS * (t + metrics_per_pair) for m, t in per_method.items()}
     total = sum(paper.values()) / CORES
     detail = ", ".join(f"{m} {v / 3600:.2f} h" for m, v in paper.items())
     return [
         {
-            "target": "default benchmark wall time (2 cores)",
+            "target": "run wall time (2 cores; target for the default benchmark)",
             "value": wall / 60.0,
             "unit": "min",
             "goal": f"< {WALL_TARGET_S / 60:g} min",
@@ -100,8 +105,8 @@ def _measure(results: Path, wall: float | None, how: str) -> list[dict]:
             "unit": "h",
             "goal": f"< {PAPER_TARGET_S / 3600:g} h",
             "ok": total < PAPER_TARGET_S,
-            "detail": f"single core per method: {detail}; metrics {1000 * metrics_per_pair:.0f} "
-            "ms/pair included",
+            "detail": f"single core per method, by means: {detail}; metrics "
+            f"{1000 * metrics_per_pair:.0f} ms/pair included",
         },
         {
             "target": "peak job memory (RSS)",
@@ -109,16 +114,47 @@ def _measure(results: Path, wall: float | None, how: str) -> list[dict]:
             "unit": "MB",
             "goal": f"< {RSS_TARGET_MB:g} MB",
             "ok": rss["max_rss_mb"] < RSS_TARGET_MB,
-            "detail": f"largest: {rss['job']} (default scale)",
+            "detail": f"largest: {rss['job']}",
         },
     ]
+
+
+def rule_table(results: Path) -> str:
+    """The per-rule Markdown table of ``--rules`` (module docstring)."""
+    groups: dict[str, list[dict]] = {}
+    for j in job_records(results):
+        parts = j["job"].split("/")
+        key = "/".join(parts[:2]) if parts[0] == "predict_shard" else parts[0]
+        groups.setdefault(key, []).append(j)
+    lines = [
+        "| rule | jobs | job wall time (s) | CPU (core-h) | largest RSS (MB) "
+        "| per pair: mean / median / total (s) |",
+        "|---|---:|---:|---:|---:|---|",
+    ]
+    for key, jobs in sorted(groups.items(), key=lambda kv: -sum(j["s"] for j in kv[1])):
+        per_pair = ""
+        if key.startswith("predict_shard/"):
+            f = results / "metrics" / f"{key.split('/', 1)[1]}.parquet"
+            if f.is_file():
+                t = pd.read_parquet(f, columns=["runtime_s"])["runtime_s"]
+                per_pair = f"{t.mean():.3f} / {t.median():.3f} / {t.sum():.0f} ({len(t)} pairs)"
+        lines.append(
+            f"| `{key}` | {len(jobs)} | {sum(j['s'] for j in jobs):.0f} "
+            f"| {sum(j['cpu_s'] for j in jobs) / 3600:.2f} "
+            f"| {max(j['max_rss_mb'] for j in jobs):.0f} | {per_pair} |"
+        )
+    return "\n".join(lines)
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
     parser.add_argument("--run", action="store_true", help="run the default benchmark first")
+    parser.add_argument("--results", type=Path, default=None, help="a run's results/<survey>")
+    parser.add_argument("--rules", action="store_true", help="also the per-rule table")
     args = parser.parse_args(argv)
-    results = run(args.run)
+    results = run(args.run, args.results)
+    if args.rules:
+        print(rule_table(args.results or ROOT / "results" / "dotson-sim"))
     return print_targets(results)
 
 
