@@ -8,7 +8,9 @@ paper-scale ``results/dotson-sim-paper-classical``), single-threaded, in the sam
 of ``gicp``, ``icp`` point-to-plane and ``icp`` point-to-point twice: as the authors ran
 them (one call of 2000 iterations, Open3D's own convergence test) and with
 ``stall_iterations: 25`` (chunks of 25 iterations, stop when a chunk moved the estimate by
-less than 1 cm and 0.02 deg: ``config/paper-classical-fast.yaml``); and ``gicp_small``
+less than 1 cm and 0.02 deg, and with ``--window 4`` (the default) also when the last 4
+chunks together moved it by less than 5 cm and 0.05 deg: ``config/paper-classical-fast.yaml``;
+``--window 0`` is the per-chunk test alone, as ``config/config.yaml``); and ``gicp_small``
 with its per-chunk stall test alone (``stall_window_chunks: 0``) and with its defaults
 (the window test added). Prints
 per method (``--methods`` picks some) the mean and median runtime of both, the speed-up
@@ -95,10 +97,15 @@ def run(
     *,
     results: Path | None = None,
     methods: list[str] | None = None,
+    window: int = 4,
     verbose: bool = False,
 ) -> list[dict]:
-    """Both variants of every method on the same pairs; one summary dict per method."""
+    """Both variants of every method on the same pairs; one summary dict per method
+    (``window``: the Open3D stall runs' ``stall_window_chunks``)."""
     chosen = {m: METHODS[m] for m in (methods or METHODS)}
+    for m, (adapter, extra, ref_more, stall_more, what) in chosen.items():
+        if stall_more is STALL:
+            chosen[m] = (adapter, extra, ref_more, {**STALL, "stall_window_chunks": window}, what)
     times = {m: {"authors": [], "stall": []} for m in chosen}
     hits = {m: {"authors": 0, "stall": 0} for m in chosen}
     flips = {m: 0 for m in chosen}
@@ -167,9 +174,18 @@ def main(argv=None) -> int:
         "--results", type=Path, default=None, help="results/<survey> whose test pairs to use"
     )
     parser.add_argument("--methods", nargs="+", choices=list(METHODS), default=None, help="(all)")
+    parser.add_argument(
+        "--window", type=int, default=4, help="gicp/icp stall runs' stall_window_chunks (4)"
+    )
     parser.add_argument("--verbose", action="store_true")
     args = parser.parse_args(argv)
-    rows = run(args.pairs, results=args.results, methods=args.methods, verbose=args.verbose)
+    rows = run(
+        args.pairs,
+        results=args.results,
+        methods=args.methods,
+        window=args.window,
+        verbose=args.verbose,
+    )
     for r in rows:
         print(
             f"{r['method']} with the stall stop vs {r['reference']}: "

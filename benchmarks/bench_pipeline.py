@@ -19,7 +19,10 @@ Prints one line per target:
 
 ``--rules`` also prints a Markdown table per rule (``predict_shard`` per method): jobs,
 summed job wall time, CPU time (core-hours), largest job RSS, and per method the mean,
-median and total registration time per pair.
+median and total registration time per pair; then the run's wall time projected on N
+cores (``--cores-list``) from the same records: the serial chain (simulation, cube,
+submaps, the slowest level's pairs) plus the rest of the job time spread over N cores,
+but never less than the longest single job (no scheduler overhead counted).
 """
 
 from __future__ import annotations
@@ -146,15 +149,36 @@ def rule_table(results: Path) -> str:
     return "\n".join(lines)
 
 
+SERIAL_RULES = ("simulate_survey", "build_cube", "submaps")
+
+
+def projected_wall_s(results: Path, cores: int) -> float:
+    """Wall time of the recorded jobs on ``cores`` cores (module docstring, ``--rules``)."""
+    jobs = job_records(results)
+    serial = [j for j in jobs if j["job"].split("/")[0] in SERIAL_RULES]
+    pairs = [j for j in jobs if j["job"].split("/")[0] == "pairs"]
+    rest = [j for j in jobs if j not in serial and j not in pairs]
+    chain = sum(j["s"] for j in serial) + max((j["s"] for j in pairs), default=0.0)
+    pairs_left = sum(j["s"] for j in pairs) - max((j["s"] for j in pairs), default=0.0)
+    spread = (pairs_left + sum(j["s"] for j in rest)) / cores
+    return chain + max(spread, max((j["s"] for j in rest), default=0.0))
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
     parser.add_argument("--run", action="store_true", help="run the default benchmark first")
     parser.add_argument("--results", type=Path, default=None, help="a run's results/<survey>")
     parser.add_argument("--rules", action="store_true", help="also the per-rule table")
+    parser.add_argument(
+        "--cores-list", type=int, nargs="+", default=[2, 16, 64, 256], help="for --rules"
+    )
     args = parser.parse_args(argv)
     results = run(args.run, args.results)
     if args.rules:
-        print(rule_table(args.results or ROOT / "results" / "dotson-sim"))
+        where = args.results or ROOT / "results" / "dotson-sim"
+        print(rule_table(where))
+        for n in args.cores_list:
+            print(f"projected wall time on {n} cores: {projected_wall_s(where, n) / 60:.1f} min")
     return print_targets(results)
 
 

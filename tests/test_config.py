@@ -53,7 +53,8 @@ def test_fast_overlay_changes_only_the_open3d_stall_stop():
     for name, spec in merged["methods"].items():
         params = dict(spec.get("params") or {})
         stall = params.pop("stall_iterations", 0)
-        assert stall == (25 if name in ("icp_p2plane", "gicp") else 0)
+        window = params.pop("stall_window_chunks", 0)
+        assert (stall, window) == ((25, 4) if name in ("icp_p2plane", "gicp") else (0, 0))
         assert params == dict(faithful["methods"][name].get("params") or {})
 
 
