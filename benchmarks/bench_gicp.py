@@ -3,9 +3,10 @@
 Run as ``.venv/bin/python benchmarks/bench_gicp.py [--pairs N]``: both methods, with the
 config's (the authors') parameters, single-threaded, on the same pairs (every level of the
 default config's test split, or its first N pairs per level), measured in the same run.
-Prints the per-pair median runtimes, the speed-up (target >= 3x) and the recall over all
-pairs of each (target: gicp_small no more than 2 points lower), one line per target; exits
-non-zero when a target is missed. :func:`run` returns the results for ``run_all.py``.
+Prints the per-pair mean and median runtimes, the speed-up of the totals (target >= 3x;
+the medians' ratio beside it) and the recall over all pairs of each (target: gicp_small
+no more than 2 points lower), one line per target; exits non-zero when a target is missed.
+:func:`run` returns the results for ``run_all.py``.
 """
 
 from __future__ import annotations
@@ -58,17 +59,19 @@ def run(n_pairs: int | None = None, *, verbose: bool = False) -> list[dict]:
                     print(f"  pair {total}: gicp {times['gicp'][-1]:.2f} s, "
                           f"gicp_small {times['gicp_small'][-1]:.2f} s")  # fmt: skip
     t_o3d, t_small = median(times["gicp"]), median(times["gicp_small"])
-    speedup = t_o3d / t_small
+    m_o3d, m_small = float(np.mean(times["gicp"])), float(np.mean(times["gicp_small"]))
+    speedup = m_o3d / m_small
     recall = {m: hits[m] / total for m in hits}
     gap = 100.0 * (recall["gicp"] - recall["gicp_small"])
     return [
         {
-            "target": "gicp_small speed-up over Open3D gicp",
+            "target": "gicp_small speed-up over Open3D gicp (totals)",
             "value": speedup,
             "unit": "x",
             "goal": f">= {SPEEDUP_TARGET:g}x",
             "ok": speedup >= SPEEDUP_TARGET,
-            "detail": f"median per pair: gicp {t_o3d:.3f} s, gicp_small {t_small:.3f} s, "
+            "detail": f"mean per pair: gicp {m_o3d:.3f} s, gicp_small {m_small:.3f} s; "
+            f"median {t_o3d:.3f} s vs {t_small:.3f} s ({t_o3d / t_small:.1f}x); "
             f"{total} pairs ({source})",
         },
         {
