@@ -204,7 +204,7 @@ methods:
   heightnet:
     adapter: heightnet
     weights: models/heightnet-cpu.pt
-    weights_sha256: f5eb4c9b18d6f4bef41eceebb70f03a8bcae2aee7d4b3db52bc863af58b6c3ec
+    weights_sha256: 5b72b6763443c73e90c8ddbdf744f080c4eef65fd0bcb4ed804672bcec19cf65
     profile: cpu
   # Two-stage (adapter two_stage): a coarse method's estimate refined by a fine one, each
   # stage a method configured above (its params, weights and profile apply); the coarse
