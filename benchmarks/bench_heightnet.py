@@ -2,9 +2,11 @@
 
 For every pair of each level, the whole HeightNet pipeline runs once on one thread
 (:func:`mbesreg.learned.heightnet.pose.register_pair`, the adapter's defaults): its coarse
-estimate (4-DoF RANSAC on the cell matches) and its final one (coarse + ``gicp_small``) are
-both scored. Per level it prints the recall over all pairs at the protocol's thresholds
-(RRE < 5 deg and RTE < 10 m) for coarse and fine, a strict recall (RRE < 1 deg, RTE < 2 m),
+estimate (4-DoF RANSAC on the cell matches) and its final one (coarse + ``gicp_small``, or
+``gicp_small`` from the identity where the navigation prior agrees better in height) are
+both scored, and the pairs where the prior was chosen counted. Per level it prints the
+recall over all pairs at the protocol's thresholds (RRE < 5 deg and RTE < 10 m) for coarse
+and fine, a strict recall (RRE < 1 deg, RTE < 2 m),
 the median RTE / RRE of the recalled pairs, the mean and median runtime per pair (wall
 time of the coarse stage and of the whole pipeline, and the whole pipeline's CPU time,
 which a machine shared with other jobs inflates less), and the recall over all pairs of
@@ -63,7 +65,7 @@ def run_level(model, pairs, params: dict) -> list[dict]:
             "seconds": dt, "cpu_seconds": dc,
             "seconds_coarse": d["seconds_features"] + d["seconds_coarse"],
             "n_matches": d["n_matches"], "n_inliers": d["n_inliers_coarse"],
-            "fine_rejected": d.get("fine_rejected"),
+            "fine_rejected": d.get("fine_rejected"), "prior_chosen": d.get("chosen") == "prior",
         })  # fmt: skip
     return rows
 
@@ -99,10 +101,10 @@ def report(label: str, results: dict[str, list[dict]], others: dict) -> dict:
     """Print one table for a survey; return its numbers."""
     print(f"\n## {label}\n")
     print("| eff. overlap | pairs | recall coarse | recall fine | strict coarse | strict fine "
-          "| med. RTE fine (m) | med. RRE fine (deg) | time coarse mean/median (s) "
+          "| prior chosen | med. RTE fine (m) | med. RRE fine (deg) | time coarse mean/median (s) "
           "| time total mean/median (s) | CPU time total mean/median (s) "
           "| others (recall all) |")  # fmt: skip
-    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|")
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|")
     table = {}
     for r in sorted(results, key=float, reverse=True):
         rows = results[r]
@@ -115,7 +117,8 @@ def report(label: str, results: dict[str, list[dict]], others: dict) -> dict:
         o = ", ".join(f"{k} {100 * v:.0f}" for k, v in sorted(oth.items(), key=lambda kv: -kv[1]))
         print(f"| {50 * float(r):.0f} % | {len(rows)} | {100 * c['recall']:.0f} % | "
               f"{100 * f['recall']:.0f} % | {100 * c['strict']:.0f} % | {100 * f['strict']:.0f} % "
-              f"| {f['median_rte_m']:.2f} | {f['median_rre_deg']:.2f} | "
+              f"| {sum(x['prior_chosen'] for x in rows)} | {f['median_rte_m']:.2f} "
+              f"| {f['median_rre_deg']:.2f} | "
               f"{tc.mean():.3f} / {np.median(tc):.3f} | {t.mean():.3f} / {np.median(t):.3f} "
               f"| {cpu.mean():.3f} / {np.median(cpu):.3f} | {o or '-'} |")  # fmt: skip
         table[r] = {"coarse": c, "fine": f, "seconds_mean": float(t.mean()),

@@ -273,9 +273,69 @@ def test_pipeline_recovers_a_known_pose_on_a_simulated_pair(zoo_model, survey_pa
     ir = np.mean(np.linalg.norm(q - pair.points_ref[res.corr_ref], axis=1) < 2.0)
     assert ir > 0.05
     # fine: none returns the coarse estimate itself
-    res0 = adapter.register(pair.points_src, pair.points_ref, {"fine": "none"},
+    res0 = adapter.register(pair.points_src, pair.points_ref, {"fine": "none", "prior": "none"},
                             context=MethodContext(model=model, seed=0))  # fmt: skip
     assert np.allclose(res0.T_ref_src_pred, T_coarse)
+    assert "chosen" not in res0.diagnostics and d["chosen"] in ("descriptors", "prior")
+    assert {"prior_score", "descriptors_score", "prior_status"} <= d.keys()
+
+
+def _near_prior_pair(pair):
+    """The pair's source moved onto the reference by the ground truth, then off it by a
+    small known ``T_ref_src`` (1.5 deg of yaw, 2.0 / -1.5 / 0.3 m): GICP from the identity
+    recovers such a pose."""
+    from mbesreg.geometry import apply_transform, invert_transform, make_transform, rot_z
+
+    T_small = make_transform(rot_z(math.radians(1.5)), np.array([2.0, -1.5, 0.3]))
+    src = apply_transform(
+        invert_transform(T_small), apply_transform(pair.T_ref_src_gt, pair.points_src)
+    )
+    return src, T_small
+
+
+def test_prior_replaces_a_failed_descriptor_stage(zoo_model, survey_pair, monkeypatch):
+    """With the descriptors' RANSAC made to fail (no consensus), ``prior: gicp_small``
+    returns GICP from the identity, which recovers the small pose within 0.3 deg and
+    0.3 m; ``prior: none`` reports the failure."""
+    from mbesreg.learned.heightnet import pose
+
+    def no_consensus(d_src, d_ref, params, seed=0):
+        empty = np.zeros(0, dtype=np.int64)
+        return np.eye(4), "no_consensus", {"n_matches": 0, "n_inliers_coarse": 0}, (empty, empty)
+
+    monkeypatch.setattr(pose, "coarse_pose", no_consensus)
+    model, _ = zoo_model
+    src, T_small = _near_prior_pair(survey_pair)
+    ctx = MethodContext(model=model, seed=0)
+    res = adapter.register(src, survey_pair.points_ref, {}, context=ctx)
+    assert res.status == "ok" and res.diagnostics["chosen"] == "prior"
+    rre, rte = _errors(res.T_ref_src_pred, T_small)
+    assert rre < 0.3 and rte < 0.3, (rre, rte)
+    off = adapter.register(src, survey_pair.points_ref, {"prior": "none"}, context=ctx)
+    assert off.status == "no_consensus" and np.allclose(off.T_ref_src_pred, np.eye(4))
+    with pytest.raises(ValueError, match="prior must be"):
+        adapter.check_params({**adapter.DEFAULTS, "prior": "icp"})
+
+
+def test_prior_wins_only_on_a_higher_height_score(zoo_model, survey_pair):
+    """A wrong descriptor estimate (20 m off) loses to GICP from the identity on the
+    near-prior pair; the true pose, given as the descriptors' estimate, is kept."""
+    from mbesreg.learned.heightnet.pose import POSE_DEFAULTS, _with_prior, describe
+
+    model, _ = zoo_model
+    src, T_small = _near_prior_pair(survey_pair)
+    d_src, d_ref = describe(model, src), describe(model, survey_pair.points_ref)
+    wrong = T_small.copy()
+    wrong[0, 3] += 20.0
+    diag = {}
+    T, status = _with_prior(src, survey_pair.points_ref, d_src, d_ref, wrong, "ok",
+                            POSE_DEFAULTS, 1, diag)  # fmt: skip
+    assert diag["chosen"] == "prior" and diag["prior_score"] > diag["descriptors_score"]
+    assert _errors(T, T_small)[1] < 0.3 and status == "ok"
+    diag = {}
+    T, _ = _with_prior(src, survey_pair.points_ref, d_src, d_ref, T_small, "ok",
+                       {**POSE_DEFAULTS, "prior_max_iterations": 1}, 1, diag)  # fmt: skip
+    assert diag["chosen"] == "descriptors" and np.array_equal(T, T_small)
 
 
 def test_match_cells_mutual_and_knn():

@@ -7,14 +7,16 @@ model's grid (2 m cells for the shipped profiles) and a unit descriptor per occu
 gives up to ``n_hypotheses`` hypotheses (each rerun on the matches the earlier ones left),
 the one whose moved source cells agree best in height with the reference map is the coarse
 ``T_ref_src``, and ``fine: gicp_small`` refines it (``T = T_fine @
-T_coarse``; ``fine: none`` returns the coarse one). See
-:mod:`mbesreg.learned.heightnet.pose` for every parameter.
+T_coarse``; ``fine: none`` returns the coarse one). With ``prior: gicp_small`` (the
+default) GICP also runs from the identity, the navigation prior, and its estimate is kept
+instead where its heights agree better. See :mod:`mbesreg.learned.heightnet.pose` for
+every parameter.
 
 Result: ``status`` ``"ok"``; ``"no_consensus"`` (identity) when no RANSAC hypothesis has
-``min_inliers`` inliers, ``"no_correspondences"`` without matches. The
+``min_inliers`` inliers and no prior is used, ``"no_correspondences"`` without matches. The
 diagnostics keep the coarse estimate (``T_ref_src_coarse``, row-major 16 values,
-``yaw_coarse_deg``), the match and inlier counts, the fine stage's status and step, and the
-stage times. ``corr_src`` / ``corr_ref`` (for IR / FMR) are the mutual-NN cell matches,
+``yaw_coarse_deg``), the match and inlier counts, the fine stage's status and step, the
+prior's score and status and which estimate was ``chosen``, and the stage times. ``corr_src`` / ``corr_ref`` (for IR / FMR) are the mutual-NN cell matches,
 each cell represented by its input point nearest the mean xy of the cell's points.
 ``threads`` sets ``torch.set_num_threads`` for the call (restored afterwards) and the
 GICP's threads.
@@ -64,6 +66,11 @@ DEFAULTS: dict = {
     "fine_max_iterations": 100,
     "fine_max_shift_m": 10.0,
     "fine_max_rotation_deg": 5.0,
+    # the navigation prior: gicp_small also registers from the identity (up to
+    # prior_max_iterations), and whichever final estimate agrees better with the reference
+    # heights is kept; none: the descriptors' estimate alone
+    "prior": "gicp_small",
+    "prior_max_iterations": 300,
 }
 
 
@@ -80,11 +87,13 @@ def _model(context: MethodContext | None):
 
 
 def check_params(params: dict) -> None:
-    """Raise ``ValueError`` for an unknown ``matching`` or ``fine`` value."""
+    """Raise ``ValueError`` for an unknown ``matching``, ``fine`` or ``prior`` value."""
     if params.get("matching", "mutual") not in ("mutual", "knn", "both"):
         raise ValueError(f"matching must be mutual, knn or both, got {params['matching']!r}")
     if params.get("fine", "gicp_small") not in ("gicp_small", "none"):
         raise ValueError(f"fine must be gicp_small or none, got {params['fine']!r}")
+    if params.get("prior", "gicp_small") not in ("gicp_small", "none"):
+        raise ValueError(f"prior must be gicp_small or none, got {params['prior']!r}")
 
 
 def register(

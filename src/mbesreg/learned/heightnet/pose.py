@@ -25,6 +25,16 @@ rejected (the coarse one kept, ``fine_rejected`` in the diagnostics) when GICP f
 correspondences or moved the coarse estimate by more than ``fine_max_shift_m`` or
 ``fine_max_rotation_deg``: from a correct coarse estimate GICP only polishes, and a large
 step means that it slid along the seafloor.
+
+Navigation prior (``prior: gicp_small``). A pair's clouds come in frames that navigation
+already put close together (the protocol perturbs the source by at most 10 deg of yaw and
+40 m), so the identity is a hypothesis too: ``gicp_small`` from the identity (up to
+``prior_max_iterations``) is scored by :func:`height_agreement` like the RANSAC hypotheses
+and replaces the descriptors' final estimate when its score is higher, or when the
+descriptors found no consensus (``diagnostics["chosen"]``: ``descriptors`` or ``prior``;
+both scores are kept). It matters at the lowest overlaps, where the strip the clouds share
+holds too few distinctive cells for the descriptors while GICP from a close start still
+aligns it. ``prior: none`` keeps the descriptors' estimate alone.
 """
 
 from __future__ import annotations
@@ -207,6 +217,29 @@ def fine_pose(
     return (T_coarse if diag["fine_rejected"] else T), diag
 
 
+def _with_prior(points_src, points_ref, d_src, d_ref, T, status, params, threads, diag):
+    """``(T_ref_src, status)``: the descriptors' final estimate or ``gicp_small`` from the
+    identity, whichever agrees better in height (module docstring); fills ``diag``."""
+    from mbesreg.methods import gicp_small
+
+    gp = {**gicp_small.DEFAULTS, "max_iterations": int(params["prior_max_iterations"])}
+    res = gicp_small.register(points_src, points_ref, gp, threads=threads)
+    T_prior = np.asarray(res.T_ref_src_pred)
+    agree, disagree = height_agreement(d_src, d_ref, T_prior, params)
+    prior_score = agree - disagree
+    diag["prior_score"] = int(prior_score)
+    diag["prior_status"] = res.status
+    if status == "ok":
+        agree, disagree = height_agreement(d_src, d_ref, T, params)
+        diag["descriptors_score"] = int(agree - disagree)
+    usable = res.status != "no_correspondences"
+    if usable and (status != "ok" or prior_score > diag["descriptors_score"]):
+        diag["chosen"] = "prior"
+        return T_prior, "ok"
+    diag["chosen"] = "descriptors"
+    return T, status
+
+
 def register_pair(
     model: HeightNet,
     points_src: np.ndarray,
@@ -230,12 +263,16 @@ def register_pair(
         T, fdiag = fine_pose(points_src, points_ref, T_c, params, threads)
         diag.update(fdiag)
     t3 = time.perf_counter()
+    if params.get("prior", "none") == "gicp_small":
+        T, status = _with_prior(points_src, points_ref, d_src, d_ref, T, status, params,
+                                threads, diag)  # fmt: skip
     diag.update({
         "T_ref_src_coarse": [float(v) for v in T_c.reshape(-1)],
         "yaw_coarse_deg": yaw_deg_of(T_c),
         "seconds_features": round(t1 - t0, 4),
         "seconds_coarse": round(t2 - t1, 4),
         "seconds_fine": round(t3 - t2, 4),
+        "seconds_prior": round(time.perf_counter() - t3, 4),
         "model_profile": getattr(model, "profile", "custom"),
     })  # fmt: skip
     return {"T_ref_src": T, "T_ref_src_coarse": T_c, "status": status, "diagnostics": diag,
