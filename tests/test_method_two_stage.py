@@ -106,6 +106,49 @@ def test_fpfh_4dof_then_gicp_small(far_pair):
     json.dumps(res.diagnostics)  # serialisable as the runner writes it
 
 
+def test_stored_coarse_stage_gives_the_inline_result(far_pair, tmp_path):
+    """A stored coarse prediction row (as the workflow reads it back from the coarse
+    method's predictions file) stands in for running the coarse stage: the same final
+    transform bit for bit, the coarse matches kept, its recorded runtime added through
+    ``runtime_extra_s``; a row of another method is refused."""
+    from mbesreg.predict import _row, stored_rows
+
+    src, ref, _ = far_pair
+    params = resolve_params("two_stage", {"coarse": "fpfh_4dof", "fine": "gicp_small"})
+    adapter = get_adapter("two_stage")
+    inline = adapter.register(src, ref, params, context=MethodContext(seed=3))
+    coarse = (
+        get_adapter("fpfh_4dof")
+        .register(src, ref, resolve_params("fpfh_4dof", {}), context=MethodContext(seed=3))
+        .with_correspondences()
+    )
+    row = _row("p-0", "fpfh_4dof", "fpfh_4dof", 1, coarse.T_ref_src_pred, coarse.status, 1.25,
+               coarse)  # fmt: skip
+    pd.DataFrame([row]).to_parquet(tmp_path / "coarse.parquet")
+    stored = stored_rows([tmp_path / "coarse.parquet"])["p-0"]
+    spec = {**params, "coarse": {"adapter": "fpfh_4dof", "method": "fpfh_4dof"}}
+    ctx = MethodContext(seed=3, pair_id="", stored={"coarse": stored})
+    res = adapter.register(src, ref, spec, context=ctx)
+    np.testing.assert_array_equal(res.T_ref_src_pred, inline.T_ref_src_pred)
+    assert res.runtime_extra_s == 1.25 and inline.runtime_extra_s == 0.0
+    assert res.diagnostics["coarse"]["stored"] is True
+    assert res.diagnostics["coarse"]["runtime_s"] == 1.25
+    np.testing.assert_array_equal(res.corr_src, coarse.corr_src)
+    assert _row("p-0", "m", "two_stage", 1, res.T_ref_src_pred, res.status, 0.5,
+                res)["runtime_s"] == 1.75  # fmt: skip
+    other = {**spec, "coarse": {"adapter": "fpfh_4dof", "method": "fcgf_4dof"}}
+    with pytest.raises(ValueError, match=r"is method 'fpfh_4dof'.s, not 'fcgf_4dof'.s"):
+        adapter.register(src, ref, other, context=ctx)
+
+
+def test_stored_rows_rejects_a_file_that_is_not_predictions(tmp_path):
+    from mbesreg.predict import stored_rows
+
+    pd.DataFrame({"pair_id": ["a"]}).to_parquet(tmp_path / "x.parquet")
+    with pytest.raises(ValueError, match=r"x\.parquet: not a predictions file \(missing"):
+        stored_rows([tmp_path / "x.parquet"])
+
+
 def test_composition_is_fine_after_coarse(far_pair):
     src, ref, _ = far_pair
     T_c = make_transform(rot_z(np.radians(3.0)), [10.0, -4.0, 1.0])
@@ -270,15 +313,29 @@ def test_dag_learned_coarse_stage(dag_run):
     work, config, log = dag_run
     res = work / "results" / "tiny-sim"
     assert (res / "models" / "fcgf_4dof" / "checkpoint.pt").is_file()  # imported weights
-    assert "rule import_weights" in log and _predict_jobs(log) == {"fcgf_4dof_gicp"}
-    preds = pd.concat(
-        pd.read_parquet(res / "predictions" / "fcgf_4dof_gicp" / "test" / f"overlap~{r}.parquet")
-        for r in ("0.2", "0.6", "1.0")
-    )
+    # the coarse stage is fcgf_4dof's own predictions (reuse_coarse), made for it first
+    assert "rule import_weights" in log
+    assert _predict_jobs(log) == {"fcgf_4dof", "fcgf_4dof_gicp"}
+
+    def _preds(method):
+        return pd.concat(
+            pd.read_parquet(res / "predictions" / method / "test" / f"overlap~{r}.parquet")
+            for r in ("0.2", "0.6", "1.0")
+        ).reset_index(drop=True)
+
+    preds, coarse = _preds("fcgf_4dof_gicp"), _preds("fcgf_4dof")
     assert len(preds) == 12 and not preds["status"].str.startswith("error").any()
     assert preds["n_correspondences"].gt(0).all()  # the FCGF stage's matches, scored
+    assert preds["n_correspondences"].tolist() == coarse["n_correspondences"].tolist()
     diag = json.loads(preds["diagnostics"].iloc[-1])
     assert diag["coarse"]["method"] == "fcgf_4dof" and diag["fine"]["adapter"] == "gicp_small"
+    assert diag["coarse"]["stored"] is True
+    for d, T in zip(preds["diagnostics"], coarse["T_ref_src_pred"], strict=True):
+        d = json.loads(d)
+        if not d["coarse_failed"]:
+            assert d["T_coarse"] == list(T)
+    # each pair's runtime: the coarse method's recorded one plus the fine stage's
+    assert (preds["runtime_s"] > coarse["runtime_s"]).all()
     metrics = pd.read_parquet(res / "metrics" / "fcgf_4dof_gicp.parquet")
     assert metrics["ir"].notna().all()
     assert metrics[metrics["overlap"] == 1.0]["recalled"].mean() >= 0.5
@@ -292,7 +349,10 @@ def test_dag_reruns_on_either_stage(dag_run, tmp_path):
     assert _predict_jobs(fine) == {"fcgf_4dof_gicp"}
     coarse = _snakemake(work, _dag_config(tmp_path / "c.yaml",
                                           fcgf_4dof={"ransac_distance_m": 2.0}), "-n")  # fmt: skip
-    assert _predict_jobs(coarse) == {"fcgf_4dof_gicp"}
+    assert _predict_jobs(coarse) == {"fcgf_4dof", "fcgf_4dof_gicp"}
+    no_reuse = _dag_config(tmp_path / "i.yaml", fcgf_4dof_gicp={"reuse_coarse": False})
+    inline = _snakemake(work, no_reuse, "-n")
+    assert _predict_jobs(inline) == {"fcgf_4dof_gicp"}
     # the coarse stage's checkpoint is an input: new weights rerun the two-stage method
     ckpt = work / "results" / "tiny-sim" / "models" / "fcgf_4dof" / "checkpoint.pt"
     backup = tmp_path / "checkpoint.pt"
@@ -300,7 +360,7 @@ def test_dag_reruns_on_either_stage(dag_run, tmp_path):
     ckpt.touch()
     try:
         out = _snakemake(work, _dag_config(tmp_path / "same.yaml"), "-n")
-        assert _predict_jobs(out) == {"fcgf_4dof_gicp"}
+        assert _predict_jobs(out) == {"fcgf_4dof", "fcgf_4dof_gicp"}
         assert "Updated input files: results/tiny-sim/models/fcgf_4dof/checkpoint.pt" in out
     finally:
         shutil.copy2(backup, ckpt)

@@ -6,7 +6,8 @@ It talks to its parent over a socket (file descriptor ``FD``, a
 ``load_model(model_path, params, device)``; ``"params"``: an external adapter's
 ``load_model(params, device)``; ``None``: no model), params, threads, model path, device),
 answered ``("ready", None)`` or
-``("fatal", message)``; then one task per pair, answered
+``("fatal", message)``; then one task per pair (source, reference, ground truth or None,
+seed, pair id, stored results or None: :class:`~mbesreg.methods.base.MethodContext`), answered
 ``("ok", (MethodResult, runtime_s))`` or ``("error", (message, tb))``.
 A separate interpreter (not ``multiprocessing``'s spawn) so that it never re-imports the
 caller's ``__main__`` (a Snakemake script) and its thread settings apply before Open3D or
@@ -47,8 +48,9 @@ def serve(conn: Connection) -> None:
             return
         if task is None:
             return
-        src, ref, T_gt, seed, pair_id = task
-        ctx = MethodContext(T_ref_src_gt=T_gt, model=model, seed=seed, pair_id=pair_id)
+        src, ref, T_gt, seed, pair_id, stored = task
+        ctx = MethodContext(T_ref_src_gt=T_gt, model=model, seed=seed, pair_id=pair_id,
+                            stored=stored)  # fmt: skip
         try:
             t0 = time.perf_counter()
             res = mod.register(src, ref, params, threads=threads, context=ctx)

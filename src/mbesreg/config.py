@@ -102,6 +102,20 @@ def stage_methods(config: dict, method: str) -> list[str]:
     return [params[s] for s in ("coarse", "fine") if params.get(s) in config["methods"]]
 
 
+def reused_coarse(config: dict, method: str) -> str | None:
+    """The configured method whose stored predictions a ``two_stage`` method's coarse stage
+    reuses (``reuse_coarse``, on by default, and ``coarse`` naming a configured method), or
+    None."""
+    spec = config["methods"][method]
+    if spec["adapter"] != "two_stage":
+        return None
+    params = spec.get("params") or {}
+    name = params.get("coarse")
+    if params.get("reuse_coarse", True) and isinstance(name, str) and name in config["methods"]:
+        return name
+    return None
+
+
 def _two_stage_params(config: dict, method: str, params: dict) -> dict:
     from .methods import two_stage
 

@@ -10,7 +10,8 @@ finishes.
 
 Output columns (a contract, see :data:`PREDICTION_COLUMNS`): ``pair_id``,
 ``T_ref_src_pred`` (16 float64, row-major), ``success`` (the protocol's rule), ``status``
-(the method's own signal), ``runtime_s`` (the registration call only), ``iterations``,
+(the method's own signal), ``runtime_s`` (the registration call only, plus the recorded
+runtime of a stored stage it reused: ``MethodResult.runtime_extra_s``), ``iterations``,
 ``fitness``, ``inlier_rmse``, ``corr_src``/``corr_ref`` (int32 lists for feature methods,
 else null), ``n_correspondences``, ``diagnostics`` (JSON), ``method``, ``adapter``,
 ``threads``.
@@ -180,6 +181,7 @@ def _row(pair_id, method, adapter, threads, T, status, runtime, res=None, baseli
     row = prediction_row(pair_id, T, method=method, adapter=adapter, threads=threads,
                          status=status, runtime_s=runtime)  # fmt: skip
     if res is not None:
+        row["runtime_s"] = float(runtime) + float(res.runtime_extra_s or 0.0)
         row["success"] = protocol_success(res.T_ref_src_pred, baseline=baseline)
         row["iterations"] = res.iterations
         row["fitness"] = res.fitness
@@ -190,6 +192,33 @@ def _row(pair_id, method, adapter, threads, T, status, runtime, res=None, baseli
             row["n_correspondences"] = int(res.corr_src.size)
         row["diagnostics"] = json.dumps(res.diagnostics, sort_keys=True, default=float)
     return row
+
+
+STORED_COLUMNS = ("pair_id", "T_ref_src_pred", "status", "runtime_s", "iterations", "fitness",
+                  "inlier_rmse", "corr_src", "corr_ref", "diagnostics", "method")  # fmt: skip
+
+
+def stored_rows(paths) -> dict[str, dict]:
+    """``pair_id -> row`` of prediction files (plain Python values: ``T_ref_src_pred`` 16
+    floats, ``corr_*`` int lists or None, ``diagnostics`` a JSON string), for reuse as a
+    later method's stage. Raises ``ValueError`` naming a file that lacks a column."""
+    out: dict[str, dict] = {}
+    for f in paths:
+        df = pd.read_parquet(f)
+        missing = [c for c in STORED_COLUMNS if c not in df.columns]
+        if missing:
+            raise ValueError(f"{f}: not a predictions file (missing {', '.join(missing)})")
+        for row in df[list(STORED_COLUMNS)].to_dict("records"):
+            for k in ("T_ref_src_pred", "corr_src", "corr_ref"):
+                v = row[k]
+                row[k] = None if v is None else [x.item() if hasattr(x, "item") else x for x in v]
+            for k in ("runtime_s", "fitness", "inlier_rmse"):
+                v = row[k]
+                row[k] = None if v is None or v != v else float(v)
+            it = row["iterations"]
+            row["iterations"] = None if it is None or it != it else int(it)
+            out[str(row["pair_id"])] = row
+    return out
 
 
 def shard_rows(n_pairs: int, shard: int, shard_size: int) -> range:
@@ -248,6 +277,7 @@ def run_pairs(
     progress: bool = True,
     adapter_module: str | None = None,
     desc: str = "",
+    stored_coarse: list[str | Path] | None = None,
 ) -> pd.DataFrame:
     """Register every pair of ``blocks`` in one worker and write the rows (atomically).
 
@@ -256,6 +286,9 @@ def run_pairs(
     serves them all (started at the first pair, restarted after a timeout or a crash).
     ``adapter_module`` runs another module in place of the registered adapter's (the tests
     use it to exercise failures); everything else about the adapter stays as registered.
+    ``stored_coarse``: prediction files of a ``two_stage`` method's coarse method; each
+    pair's row reaches the adapter as ``context.stored["coarse"]`` (:func:`stored_rows`), and
+    a pair missing from them becomes a failed row saying so.
     """
     try:
         info = adapter_info(adapter)
@@ -268,12 +301,20 @@ def run_pairs(
     model_from = "checkpoint" if info.learned else ("params" if info.loads_model else None)
     opened = [(open_pairs(p, c), int(a), int(b)) for p, c, a, b in blocks]
     tasks = [(data, j) for data, a, b in opened for j in range(a, b)]
+    stored = stored_rows(stored_coarse) if stored_coarse else None
     rows = []
     worker = None
     try:
         for data, j in tqdm(tasks, desc=f"{method} {desc}".strip(), unit="pair",
                             disable=not progress):  # fmt: skip
             pair_id = str(data.table["pair_id"].iloc[j])
+            if stored is not None and pair_id not in stored:
+                names = ", ".join(str(f) for f in stored_coarse)
+                rows.append(_row(pair_id, method, adapter, threads, np.eye(4),
+                                 f"error: no stored coarse prediction for this pair in {names}",
+                                 0.0))  # fmt: skip
+                continue
+            pair_stored = {"coarse": stored[pair_id]} if stored is not None else None
             src = np.asarray(data.src[j])
             ref = np.asarray(data.ref[j])
             T_gt = data.T_ref_src_gt(j) if info.needs_gt else None
@@ -289,7 +330,7 @@ def run_pairs(
                     pair_timeout_s,
                     adapter_import_root(adapter),
                 )
-            worker.parent.send((src, ref, T_gt, pair_seed(pair_id, method), pair_id))
+            worker.parent.send((src, ref, T_gt, pair_seed(pair_id, method), pair_id, pair_stored))
             t0 = time.perf_counter()
             if not worker.parent.poll(pair_timeout_s):
                 worker.kill()

@@ -20,6 +20,7 @@ from mbesreg.config import (
     learned_methods,
     method_params,
     pair_splits,
+    reused_coarse,
     stage_methods,
 )
 from mbesreg.evaluate import predictions_sha256
@@ -200,6 +201,12 @@ def predict_inputs(wildcards):
     stage_models = [model_of(m) for m in stage_methods(config, wildcards.method) if m in LEARNED]
     if stage_models:  # a two_stage method's learned stages (their paths are in its params)
         inputs["stage_models"] = stage_models
+    coarse = reused_coarse(config, wildcards.method)
+    if coarse:  # a two_stage method reads its coarse method's own predictions
+        inputs["coarse_predictions"] = [
+            f"results/{wildcards.survey}/predictions/{coarse}/{s}/overlap~{r}.parquet"
+            for s, r, _, _ in blocks
+        ]
     return inputs
 
 
@@ -218,8 +225,9 @@ def method_spec(wildcards):
 
 
 def gpu_of(wildcards):
+    stored = reused_coarse(config, wildcards.method)  # read from its predictions, not run
     learned = wildcards.method in LEARNED or any(
-        m in LEARNED for m in stage_methods(config, wildcards.method)
+        m in LEARNED and m != stored for m in stage_methods(config, wildcards.method)
     )
     return 1 if learned and config["benchmark"]["device"] != "cpu" else 0
 

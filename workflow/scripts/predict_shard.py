@@ -20,6 +20,7 @@ def main():
             snakemake.input.pairs, snakemake.input.clouds, snakemake.params.blocks, strict=True
         )
     ]
+    stored = snakemake.input.get("coarse_predictions")
     run_pairs(
         blocks,
         snakemake.output[0],
@@ -31,6 +32,7 @@ def main():
         pair_timeout_s=snakemake.params.pair_timeout_s,
         model_path=snakemake.input.get("model"),
         device=snakemake.params.device,
+        stored_coarse=list(stored) if stored else None,
     )
 
 

@@ -60,12 +60,15 @@ class MethodContext:
     ``T_ref_src_gt`` is set only for adapters registered with ``needs_gt`` (the ``gt``
     baseline). ``model`` holds a loaded model object for learned methods (see
     :mod:`mbesreg.learned`), ``seed`` a per-pair seed for methods that draw random numbers.
+    ``stored`` holds results of other methods for this pair that the workflow already has,
+    by role (``two_stage``: ``{"coarse": <the coarse method's prediction row>}``).
     """
 
     T_ref_src_gt: np.ndarray | None = None
     model: Any = None
     seed: int = 0
     pair_id: str = ""
+    stored: dict | None = None
 
 
 @dataclass
@@ -83,6 +86,8 @@ class MethodResult:
             per-point descriptors (N, D); the runner then computes the mutual nearest
             neighbours itself, outside the timed registration call, and drops the features.
         diagnostics: anything else worth keeping (JSON-serialisable values).
+        runtime_extra_s: seconds of registration spent on this result outside the call (a
+            stored stage's recorded runtime); the runner adds them to the row's runtime.
     """
 
     T_ref_src_pred: np.ndarray
@@ -95,6 +100,7 @@ class MethodResult:
     features_src: np.ndarray | None = None
     features_ref: np.ndarray | None = None
     diagnostics: dict = field(default_factory=dict)
+    runtime_extra_s: float = 0.0
 
     def __post_init__(self):
         T = np.asarray(self.T_ref_src_pred, dtype=np.float64)

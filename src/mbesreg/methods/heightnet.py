@@ -16,8 +16,9 @@ Result: ``status`` ``"ok"``; ``"no_consensus"`` (identity) when no RANSAC hypoth
 ``min_inliers`` inliers and no prior is used, ``"no_correspondences"`` without matches. The
 diagnostics keep the coarse estimate (``T_ref_src_coarse``, row-major 16 values,
 ``yaw_coarse_deg``), the match and inlier counts, the fine stage's status and step, the
-prior's score and status and which estimate was ``chosen``, and the stage times. ``corr_src`` / ``corr_ref`` (for IR / FMR) are the mutual-NN cell matches,
-each cell represented by its input point nearest the mean xy of the cell's points.
+prior's score and status and which estimate was ``chosen``, and the stage times.
+``corr_src`` / ``corr_ref`` (for IR / FMR) are the mutual-NN cell matches, each cell
+represented by its input point nearest the mean xy of the cell's points.
 ``threads`` sets ``torch.set_num_threads`` for the call (restored afterwards) and the
 GICP's threads.
 """

@@ -39,6 +39,14 @@ counts as identity.
   the per-pair seed that method gets on its own (``pair_seed(pair_id, method)``), so the
   coarse stage reproduces that method's own prediction; otherwise ``context.seed``.
 
+* Stored coarse stage (``reuse_coarse: true``, the default): in the workflow, when
+  ``coarse`` names a configured method, that method's own predictions are an input of
+  this method's prediction jobs and each pair's row reaches :func:`register` as
+  ``context.stored["coarse"]``; it stands in for running the coarse stage again (the same
+  method, parameters and per-pair seed give the same result for deterministic methods)
+  and its recorded runtime is added to the pair's (``runtime_extra_s``); the coarse
+  summary then says ``"stored": true``. ``reuse_coarse: false`` runs it inline.
+
 A stage may not be ``two_stage`` itself, ``gt`` (it needs the ground truth) or
 ``external``; :func:`check_params` rejects those and bad stage parameters.
 """
@@ -59,6 +67,7 @@ DEFAULTS = {
     "coarse_params": {},
     "fine_params": {},
     "on_coarse_failure": "fine_from_identity",
+    "reuse_coarse": True,
 }
 
 STAGES = ("coarse", "fine")
@@ -193,9 +202,15 @@ def register(points_src, points_ref, params, *, threads=1, context=None) -> Meth
     p = with_defaults("two_stage", DEFAULTS, params)
     coarse, fine = stage_spec(p, "coarse"), stage_spec(p, "fine")
     models = context.model if context is not None and isinstance(context.model, dict) else {}
-    c_res, c_s, c_err = _run_stage(coarse, points_src, points_ref, threads, context,
-                                   models.get("coarse"))  # fmt: skip
+    stored = (context.stored or {}).get("coarse") if context is not None else None
+    if stored is not None:
+        c_res, c_s, c_err = _stored_result(stored, coarse), float(stored["runtime_s"] or 0), None
+    else:
+        c_res, c_s, c_err = _run_stage(coarse, points_src, points_ref, threads, context,
+                                       models.get("coarse"))  # fmt: skip
     diag = {"coarse": _summary(coarse, c_res, c_s, c_err)}
+    if stored is not None:
+        diag["coarse"]["stored"] = True
     c_ok = c_res is not None and protocol_success(c_res.T_ref_src_pred)
     T_c = c_res.T_ref_src_pred if c_ok else np.eye(4)
     diag.update({"coarse_failed": not c_ok, "T_coarse": T_c.reshape(16).tolist()})
@@ -225,5 +240,30 @@ def register(points_src, points_ref, params, *, threads=1, context=None) -> Meth
         fitness=last.fitness if last is not None else None,
         inlier_rmse=last.inlier_rmse if last is not None else None,
         diagnostics=diag,
+        runtime_extra_s=c_s if stored is not None else 0.0,
         **corr,
+    )
+
+
+def _stored_result(row: dict, spec: dict) -> MethodResult:
+    """The coarse stage's :class:`MethodResult` from its method's stored prediction row
+    (:func:`mbesreg.predict.stored_rows`); ``ValueError`` if the row is another method's."""
+    import json
+
+    if spec["method"] and row.get("method") != spec["method"]:
+        raise ValueError(
+            f"stored coarse prediction of pair {row.get('pair_id')!r} is method "
+            f"{row.get('method')!r}'s, not {spec['method']!r}'s"
+        )
+    T = np.asarray(row["T_ref_src_pred"], dtype=np.float64).reshape(4, 4)
+    has_corr = row.get("corr_src") is not None
+    return MethodResult(
+        T_ref_src_pred=T,
+        status=str(row["status"]),
+        iterations=row.get("iterations"),
+        fitness=row.get("fitness"),
+        inlier_rmse=row.get("inlier_rmse"),
+        corr_src=np.asarray(row["corr_src"], dtype=np.int32) if has_corr else None,
+        corr_ref=np.asarray(row["corr_ref"], dtype=np.int32) if has_corr else None,
+        diagnostics=json.loads(row.get("diagnostics") or "{}"),
     )
