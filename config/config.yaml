@@ -208,8 +208,11 @@ methods:
     profile: cpu
   # Two-stage (adapter two_stage): a coarse method's estimate refined by a fine one, each
   # stage a method configured above (its params, weights and profile apply); the coarse
-  # stage's matches are scored for IR/FMR. The README's "Two-stage registration" compares
-  # them with their stages alone. predator_4dof and bathynn_4dof + gicp_small are left out:
-  # their coarse stage alone costs 4-5x fcgf_4dof's per pair.
+  # stage is that method's own predictions, read back (reuse_coarse), so only GICP runs
+  # again; the coarse stage's matches are scored for IR/FMR. One per paper learned method,
+  # and FPFH's; the README's "Two-stage registration" compares them with their stages alone.
   fpfh_4dof_gicp: {adapter: two_stage, params: {coarse: fpfh_4dof, fine: gicp_small}}
   fcgf_4dof_gicp: {adapter: two_stage, params: {coarse: fcgf_4dof, fine: gicp_small}}
+  dgr_gicp: {adapter: two_stage, params: {coarse: dgr, fine: gicp_small}}
+  predator_4dof_gicp: {adapter: two_stage, params: {coarse: predator_4dof, fine: gicp_small}}
+  bathynn_4dof_gicp: {adapter: two_stage, params: {coarse: bathynn_4dof, fine: gicp_small}}

@@ -58,16 +58,14 @@ def test_fast_overlay_changes_only_the_open3d_stall_stop():
         assert params == dict(faithful["methods"][name].get("params") or {})
 
 
-def test_two_stage_learned_overlay_adds_only_two_stage_methods():
-    extra = yaml.safe_load((ROOT / "config" / "two-stage-learned.yaml").read_text())
-    default, merged = load_config(DEFAULT), load_config(DEFAULT, overrides=extra)
-    added = merged["methods"].keys() - default["methods"].keys()
-    assert added == {"dgr_gicp", "predator_4dof_gicp", "bathynn_4dof_gicp"}
-    assert all(merged["methods"][m] == default["methods"][m] for m in default["methods"])
-    for name in added:
-        params = merged["methods"][name]["params"]
-        assert merged["methods"][name]["adapter"] == "two_stage"
-        assert params["coarse"] in default["methods"] and params["fine"] == "gicp_small"
+def test_default_config_has_every_learned_method_of_the_paper_then_gicp_small():
+    methods = load_config(DEFAULT)["methods"]
+    two = {m: s["params"] for m, s in methods.items() if s["adapter"] == "two_stage"}
+    assert set(two) == {"fpfh_4dof_gicp", "fcgf_4dof_gicp", "dgr_gicp", "predator_4dof_gicp",
+                        "bathynn_4dof_gicp"}  # fmt: skip
+    coarse = {methods[p["coarse"]]["adapter"] for p in two.values()}
+    assert coarse == {"fpfh_4dof", "fcgf", "dgr", "predator", "bathynn"}
+    assert all(p["fine"] == "gicp_small" and p.get("reuse_coarse", True) for p in two.values())
 
 
 def test_misspelt_key_is_named():

@@ -205,6 +205,15 @@ def test_adapter_flags():
         resolve_params("two_stage", {"coarse": "fpfh_4dof", "fine": "gicp_small"}), "cpu"
     )
     assert models == {"coarse": None, "fine": None}
+    # a learned stage's model is loaded at its first run (a stored coarse stage never runs)
+    zoo = str(ROOT / "models" / "fcgf-cpu.pt")
+    params = resolve_params("two_stage", {"coarse": {"adapter": "fcgf", "model": zoo},
+                                          "fine": "gicp_small"})  # fmt: skip
+    lazy = get_adapter("two_stage").load_model(params, "cpu")["coarse"]
+    assert not lazy._loaded and lazy.get() is lazy.get() and lazy._loaded
+    missing = {**params, "coarse": {"adapter": "fcgf", "model": "/no/such.pt"}}
+    with pytest.raises(FileNotFoundError, match=r"two_stage coarse: no model file /no/such\.pt"):
+        get_adapter("two_stage").load_model(missing, "cpu")
 
 
 def _config(**methods):

@@ -33,8 +33,9 @@ counts as identity.
   stage's ``{method, adapter, status, success, runtime_s, iterations, fitness,
   inlier_rmse, diagnostics}`` under ``coarse`` / ``fine``, plus ``T_coarse`` (16 values,
   row-major) and ``coarse_failed``.
-* Models: :func:`load_model` loads each stage's model once per worker (a learned stage from
-  its spec's ``model`` file) into ``{"coarse": ..., "fine": ...}``, which reaches
+* Models: :func:`load_model` gives each stage's model, loaded once per worker at the
+  stage's first run (a learned stage from its spec's ``model`` file), as
+  ``{"coarse": ..., "fine": ...}``, which reaches
   :func:`register` as ``context.model``. Seeds: a stage naming a configured method gets
   the per-pair seed that method gets on its own (``pair_seed(pair_id, method)``), so the
   coarse stage reproduces that method's own prediction; otherwise ``context.seed``.
@@ -139,8 +140,23 @@ def check_params(params: dict) -> None:
             )
 
 
+class _Lazy:
+    """A stage's model, loaded at its first use (a stored coarse stage never needs it)."""
+
+    def __init__(self, load, *args):
+        self._load, self._args, self._model, self._loaded = load, args, None, False
+
+    def get(self):
+        if not self._loaded:
+            self._model, self._loaded = self._load(*self._args), True
+        return self._model
+
+
 def load_model(params: dict, device: str = "auto") -> dict:
-    """``{"coarse": model, "fine": model}`` (None for a stage without a model)."""
+    """``{"coarse": model, "fine": model}`` (None for a stage without a model); a model is
+    loaded when its stage first runs (files are checked now)."""
+    from pathlib import Path
+
     from . import adapter_info, get_adapter
 
     out = {}
@@ -151,9 +167,11 @@ def load_model(params: dict, device: str = "auto") -> dict:
         if info.learned:
             if not spec["model"]:
                 raise ValueError(f"two_stage {stage}: {spec['adapter']} needs a model file")
-            out[stage] = mod.load_model(spec["model"], spec["params"], device)
+            if not Path(spec["model"]).is_file():
+                raise FileNotFoundError(f"two_stage {stage}: no model file {spec['model']}")
+            out[stage] = _Lazy(mod.load_model, spec["model"], spec["params"], device)
         elif info.loads_model:
-            out[stage] = mod.load_model(spec["params"], device)
+            out[stage] = _Lazy(mod.load_model, spec["params"], device)
         else:
             out[stage] = None
     return out
@@ -184,9 +202,11 @@ def _run_stage(spec, src, ref, threads, context, model):
         from ..predict import pair_seed
 
         seed = pair_seed(pair_id, spec["method"])
-    ctx = MethodContext(model=model, seed=seed, pair_id=pair_id)
     t0 = time.perf_counter()
     try:
+        if isinstance(model, _Lazy):
+            model = model.get()
+        ctx = MethodContext(model=model, seed=seed, pair_id=pair_id)
         fn = get_adapter(spec["adapter"]).register
         res = fn(src, ref, spec["params"], threads=threads, context=ctx)
         if not np.all(np.isfinite(res.T_ref_src_pred)):
