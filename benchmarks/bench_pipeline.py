@@ -18,7 +18,8 @@ Prints one line per target:
 * the peak RSS of any job (target < 2 GB).
 
 ``--rules`` also prints a Markdown table per rule (``predict_shard`` per method): jobs,
-summed job wall time, CPU time (core-hours), largest job RSS, and per method the mean,
+summed job wall time (and in core-hours: every job here runs on one core; the records'
+``cpu_time`` misses the worker processes), largest job RSS, and per method the mean,
 median and total registration time per pair; then the run's wall time projected on N
 cores (``--cores-list``) from the same records: the serial chain (simulation, cube,
 submaps, the slowest level's pairs) plus the rest of the job time spread over N cores,
@@ -130,7 +131,7 @@ def rule_table(results: Path) -> str:
         key = "/".join(parts[:2]) if parts[0] == "predict_shard" else parts[0]
         groups.setdefault(key, []).append(j)
     lines = [
-        "| rule | jobs | job wall time (s) | CPU (core-h) | largest RSS (MB) "
+        "| rule | jobs | job wall time (s) | core-hours | largest RSS (MB) "
         "| per pair: mean / median / total (s) |",
         "|---|---:|---:|---:|---:|---|",
     ]
@@ -143,7 +144,7 @@ def rule_table(results: Path) -> str:
                 per_pair = f"{t.mean():.3f} / {t.median():.3f} / {t.sum():.0f} ({len(t)} pairs)"
         lines.append(
             f"| `{key}` | {len(jobs)} | {sum(j['s'] for j in jobs):.0f} "
-            f"| {sum(j['cpu_s'] for j in jobs) / 3600:.2f} "
+            f"| {sum(j['s'] for j in jobs) / 3600:.2f} "
             f"| {max(j['max_rss_mb'] for j in jobs):.0f} | {per_pair} |"
         )
     return "\n".join(lines)
