@@ -89,6 +89,9 @@ KNOWN_STYLES: dict[str, MethodStyle] = {
     "heightnet": MethodStyle("#b8860b", "h", "-", "HeightNet"),
     "fpfh_4dof_gicp": MethodStyle("#8c564b", "<", "-.", "FPFH (4-DoF) + GICP"),
     "fcgf_4dof_gicp": MethodStyle("#2ca02c", "D", "-.", "FCGF (4-DoF) + GICP"),
+    "dgr_gicp": MethodStyle("#d62728", "P", "-.", "DGR + GICP"),
+    "predator_4dof_gicp": MethodStyle("#9467bd", "X", "-.", "Predator (4-DoF) + GICP"),
+    "bathynn_4dof_gicp": MethodStyle("#e377c2", "*", "-.", "BathyNN (4-DoF) + GICP"),
 }
 
 #: Colours handed, in order, to method names without a fixed style.
