@@ -96,27 +96,22 @@ def print_targets(results: list[dict]) -> int:
     return 0 if all(r["ok"] for r in results) else 1
 
 
-def _recorded(value) -> float:
-    return float(value) if value not in (None, "", "-", "NA") else 0.0
-
-
 def job_records(results: Path) -> list[dict]:
     """The last record of every Snakemake ``benchmark:`` file of a run's ``results/<survey>``:
-    ``job`` (its path under ``benchmarks/``, no suffix), ``s``, ``max_rss_mb`` and
-    ``cpu_s`` (0 when not recorded: empty, ``-`` or ``NA``) and ``end`` (the file's
-    mtime)."""
+    ``job`` (its path under ``benchmarks/``, no suffix), ``s``, ``max_rss_mb`` (0 when not
+    recorded: empty, ``-`` or ``NA``) and ``end`` (the file's mtime)."""
     rows = []
     for f in sorted((results / "benchmarks").rglob("*.tsv")):
         with open(f) as fh:
             rec = list(csv.DictReader(fh, delimiter="\t"))
         if rec:
             r = rec[-1]
+            rss = r["max_rss"]
             rows.append(
                 {
                     "job": str(f.relative_to(results / "benchmarks").with_suffix("")),
                     "s": float(r["s"]),
-                    "max_rss_mb": _recorded(r.get("max_rss")),
-                    "cpu_s": _recorded(r.get("cpu_time")),
+                    "max_rss_mb": float(rss) if rss not in ("", "-", "NA") else 0.0,
                     "end": f.stat().st_mtime,
                 }
             )

@@ -106,12 +106,14 @@ def reused_coarse(config: dict, method: str) -> str | None:
     """The configured method whose stored predictions a ``two_stage`` method's coarse stage
     reuses (``reuse_coarse``, on by default, and ``coarse`` naming a configured method), or
     None."""
+    from .methods import two_stage
+
     spec = config["methods"][method]
     if spec["adapter"] != "two_stage":
         return None
-    params = spec.get("params") or {}
-    name = params.get("coarse")
-    if params.get("reuse_coarse", True) and isinstance(name, str) and name in config["methods"]:
+    params = {**two_stage.DEFAULTS, **(spec.get("params") or {})}
+    name = params["coarse"]
+    if params["reuse_coarse"] and isinstance(name, str) and name in config["methods"]:
         return name
     return None
 

@@ -198,25 +198,21 @@ STORED_COLUMNS = ("pair_id", "T_ref_src_pred", "status", "runtime_s", "iteration
                   "inlier_rmse", "corr_src", "corr_ref", "diagnostics", "method")  # fmt: skip
 
 
-def stored_rows(paths) -> dict[str, dict]:
-    """``pair_id -> row`` of prediction files (plain Python values: ``T_ref_src_pred`` 16
-    floats, ``corr_*`` int lists or None, ``diagnostics`` a JSON string), for reuse as a
-    later method's stage. Raises ``ValueError`` naming a file that lacks a column."""
+def stored_rows(paths, pair_ids=None) -> dict[str, dict]:
+    """``pair_id -> row`` of prediction files, only the ``pair_ids`` rows if given (plain
+    Python values: ``T_ref_src_pred`` 16 floats, ``corr_*`` int lists or None, NaN numbers
+    None, ``diagnostics`` a JSON string), for reuse as a later method's stage. Raises
+    ``ValueError`` naming a file that lacks a column."""
+    filters = None if pair_ids is None else [("pair_id", "in", [str(p) for p in pair_ids])]
     out: dict[str, dict] = {}
     for f in paths:
-        df = pd.read_parquet(f)
-        missing = [c for c in STORED_COLUMNS if c not in df.columns]
+        missing = [c for c in STORED_COLUMNS if c not in pq.read_schema(f).names]
         if missing:
             raise ValueError(f"{f}: not a predictions file (missing {', '.join(missing)})")
-        for row in df[list(STORED_COLUMNS)].to_dict("records"):
-            for k in ("T_ref_src_pred", "corr_src", "corr_ref"):
-                v = row[k]
-                row[k] = None if v is None else [x.item() if hasattr(x, "item") else x for x in v]
-            for k in ("runtime_s", "fitness", "inlier_rmse"):
-                v = row[k]
-                row[k] = None if v is None or v != v else float(v)
-            it = row["iterations"]
-            row["iterations"] = None if it is None or it != it else int(it)
+        for row in pq.read_table(f, columns=list(STORED_COLUMNS), filters=filters).to_pylist():
+            for k in ("runtime_s", "fitness", "inlier_rmse", "iterations"):
+                if row[k] is not None and row[k] != row[k]:
+                    row[k] = None
             out[str(row["pair_id"])] = row
     return out
 
@@ -301,7 +297,10 @@ def run_pairs(
     model_from = "checkpoint" if info.learned else ("params" if info.loads_model else None)
     opened = [(open_pairs(p, c), int(a), int(b)) for p, c, a, b in blocks]
     tasks = [(data, j) for data, a, b in opened for j in range(a, b)]
-    stored = stored_rows(stored_coarse) if stored_coarse else None
+    stored = None
+    if stored_coarse:  # only this shard's rows of the coarse method's level files
+        ids = [str(data.table["pair_id"].iloc[j]) for data, j in tasks]
+        stored = stored_rows(stored_coarse, ids)
     rows = []
     worker = None
     try:
