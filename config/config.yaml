@@ -199,7 +199,7 @@ methods:
     weights_sha256: 53dd71fc8003907ee70ad197c6943e7763a9785fa228efdee21fbd4332f0505c
     profile: cpu
   # HeightNet (ours, not in the paper): plane-removed 2 m height maps, a 2-D U-Net's cell
-  # descriptors, mutual-NN cell matches + 4-DoF RANSAC (3 hypotheses verified on the heights),
+  # descriptors, mutual-NN cell matches + 4-DoF RANSAC (6 hypotheses verified on the heights),
   # then gicp_small from the coarse estimate (fine: none for the coarse stage alone).
   heightnet:
     adapter: heightnet

@@ -277,7 +277,8 @@ def test_pipeline_recovers_a_known_pose_on_a_simulated_pair(zoo_model, survey_pa
                             context=MethodContext(model=model, seed=0))  # fmt: skip
     assert np.allclose(res0.T_ref_src_pred, T_coarse)
     assert "chosen" not in res0.diagnostics and d["chosen"] in ("descriptors", "prior")
-    assert {"prior_score", "descriptors_score", "prior_status"} <= d.keys()
+    assert {"descriptors_score", "prior_status"} <= d.keys()
+    assert ("prior_score" in d) == (d["prior_status"] != "skipped")
 
 
 def _near_prior_pair(pair):
@@ -327,15 +328,47 @@ def test_prior_wins_only_on_a_higher_height_score(zoo_model, survey_pair):
     d_src, d_ref = describe(model, src), describe(model, survey_pair.points_ref)
     wrong = T_small.copy()
     wrong[0, 3] += 20.0
+    ungated = {**POSE_DEFAULTS, "prior_score_gate": None}
     diag = {}
     T, status = _with_prior(src, survey_pair.points_ref, d_src, d_ref, wrong, "ok",
-                            POSE_DEFAULTS, 1, diag)  # fmt: skip
+                            ungated, 1, diag)  # fmt: skip
     assert diag["chosen"] == "prior" and diag["prior_score"] > diag["descriptors_score"]
     assert _errors(T, T_small)[1] < 0.3 and status == "ok"
     diag = {}
     T, _ = _with_prior(src, survey_pair.points_ref, d_src, d_ref, T_small, "ok",
-                       {**POSE_DEFAULTS, "prior_max_iterations": 1}, 1, diag)  # fmt: skip
+                       {**ungated, "prior_max_iterations": 1}, 1, diag)  # fmt: skip
     assert diag["chosen"] == "descriptors" and np.array_equal(T, T_small)
+    assert diag["prior_score"] < diag["descriptors_score"]
+
+
+def test_prior_is_skipped_above_the_score_gate(zoo_model, survey_pair):
+    """The true pose scores some hundred cells on the near-prior pair: with
+    ``prior_score_gate`` at or below that score GICP is not run (no ``prior_score``,
+    ``prior_status: skipped``) and the estimate is kept; one cell above it, the prior runs
+    and its score is recorded."""
+    from mbesreg.learned.heightnet.pose import (
+        POSE_DEFAULTS,
+        _with_prior,
+        describe,
+        height_agreement,
+    )
+
+    model, _ = zoo_model
+    src, T_small = _near_prior_pair(survey_pair)
+    d_src, d_ref = describe(model, src), describe(model, survey_pair.points_ref)
+    agree, disagree = height_agreement(d_src, d_ref, T_small, POSE_DEFAULTS)
+    score = agree - disagree
+    assert score > 100
+    diag = {}
+    T, status = _with_prior(src, survey_pair.points_ref, d_src, d_ref, T_small, "ok",
+                            {**POSE_DEFAULTS, "prior_score_gate": score}, 1, diag)  # fmt: skip
+    assert diag == {"descriptors_score": score, "chosen": "descriptors",
+                    "prior_status": "skipped"}  # fmt: skip
+    assert np.array_equal(T, T_small) and status == "ok"
+    diag = {}
+    _with_prior(src, survey_pair.points_ref, d_src, d_ref, T_small, "ok",
+                {**POSE_DEFAULTS, "prior_score_gate": score + 1}, 1, diag)  # fmt: skip
+    assert diag["prior_status"] != "skipped" and "prior_score" in diag
 
 
 def test_match_cells_mutual_and_knn():

@@ -253,7 +253,7 @@ def run_shard(
 ) -> pd.DataFrame:
     """Register the pairs of shard ``shard`` of one (split, level) (see :func:`run_pairs`
     for the keyword arguments)."""
-    n = len(pd.read_parquet(pairs_path, columns=["pair_id"]))
+    n = pq.ParquetFile(pairs_path).metadata.num_rows  # the footer only; run_pairs reads it
     rows = shard_rows(n, shard, shard_size)
     return run_pairs([(pairs_path, clouds_path, rows.start, rows.stop)], out_path,
                      desc=f"shard {shard}", **kwargs)  # fmt: skip

@@ -157,10 +157,11 @@ def _describe(pairs: PairSet) -> list[str]:
 def inlier_ratio(points_src, points_ref, T, idx_src, idx_ref, threshold_m) -> float:
     """Fraction of matches ``(idx_src, idx_ref)`` within ``threshold_m`` after mapping the
     source points by ``T`` (the ground-truth ``T_ref_src``); 0 without matches."""
+    from mbesreg.metrics.features import correspondence_distances
+
     if len(idx_src) == 0:
         return 0.0
-    p = points_src[idx_src] @ T[:3, :3].T + T[:3, 3]
-    d = np.linalg.norm(p - points_ref[idx_ref], axis=1)
+    d = correspondence_distances(points_src, points_ref, idx_src, idx_ref, T)
     return float(np.mean(d < threshold_m))
 
 

@@ -9,7 +9,8 @@ the one whose moved source cells agree best in height with the reference map is 
 ``T_ref_src``, and ``fine: gicp_small`` refines it (``T = T_fine @
 T_coarse``; ``fine: none`` returns the coarse one). With ``prior: gicp_small`` (the
 default) GICP also runs from the identity, the navigation prior, and its estimate is kept
-instead where its heights agree better. See :mod:`mbesreg.learned.heightnet.pose` for
+instead where its heights agree better; it runs only where the descriptors' estimate scores
+below ``prior_score_gate``. See :mod:`mbesreg.learned.heightnet.pose` for
 every parameter.
 
 Result: ``status`` ``"ok"``; ``"no_consensus"`` (identity) when no RANSAC hypothesis has
@@ -55,7 +56,7 @@ DEFAULTS: dict = {
     # hypotheses: RANSAC reruns on the matches left over by the earlier ones; the one whose
     # moved source cells agree best in height with the reference map (cells within
     # verify_agree_m minus cells beyond verify_disagree_m) is kept
-    "n_hypotheses": 3,
+    "n_hypotheses": 6,
     "verify_agree_m": 0.5,
     "verify_disagree_m": 1.5,
     # fine stage: gicp_small from the coarse estimate (first fine_wide_iterations at
@@ -69,9 +70,11 @@ DEFAULTS: dict = {
     "fine_max_rotation_deg": 5.0,
     # the navigation prior: gicp_small also registers from the identity (up to
     # prior_max_iterations), and whichever final estimate agrees better with the reference
-    # heights is kept; none: the descriptors' estimate alone
+    # heights is kept; none: the descriptors' estimate alone. The prior is not run where the
+    # descriptors' estimate scores prior_score_gate or more (null: run it on every pair)
     "prior": "gicp_small",
     "prior_max_iterations": 300,
+    "prior_score_gate": 450,
 }
 
 

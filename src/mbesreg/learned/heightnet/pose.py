@@ -34,7 +34,10 @@ and replaces the descriptors' final estimate when its score is higher, or when t
 descriptors found no consensus (``diagnostics["chosen"]``: ``descriptors`` or ``prior``;
 both scores are kept). It matters at the lowest overlaps, where the strip the clouds share
 holds too few distinctive cells for the descriptors while GICP from a close start still
-aligns it. ``prior: none`` keeps the descriptors' estimate alone.
+aligns it. Where the descriptors' estimate already scores ``prior_score_gate`` or more
+(agreeing minus disagreeing cells; 450 cells of 2 m are 1800 m^2 of seafloor matching in
+height), the prior is not run (``prior_status: "skipped"``); ``prior_score_gate: null`` runs
+it on every pair. ``prior: none`` keeps the descriptors' estimate alone.
 """
 
 from __future__ import annotations
@@ -219,9 +222,17 @@ def fine_pose(
 
 def _with_prior(points_src, points_ref, d_src, d_ref, T, status, params, threads, diag):
     """``(T_ref_src, status)``: the descriptors' final estimate or ``gicp_small`` from the
-    identity, whichever agrees better in height (module docstring); fills ``diag``."""
+    identity, whichever agrees better in height; the prior is not run where the descriptors'
+    estimate scores at least ``prior_score_gate`` (module docstring); fills ``diag``."""
     from mbesreg.methods import gicp_small
 
+    if status == "ok":
+        agree, disagree = height_agreement(d_src, d_ref, T, params)
+        diag["descriptors_score"] = int(agree - disagree)
+        gate = params.get("prior_score_gate")
+        if gate is not None and diag["descriptors_score"] >= float(gate):
+            diag.update({"chosen": "descriptors", "prior_status": "skipped"})
+            return T, status
     gp = {**gicp_small.DEFAULTS, "max_iterations": int(params["prior_max_iterations"])}
     res = gicp_small.register(points_src, points_ref, gp, threads=threads)
     T_prior = np.asarray(res.T_ref_src_pred)
@@ -229,9 +240,6 @@ def _with_prior(points_src, points_ref, d_src, d_ref, T, status, params, threads
     prior_score = agree - disagree
     diag["prior_score"] = int(prior_score)
     diag["prior_status"] = res.status
-    if status == "ok":
-        agree, disagree = height_agreement(d_src, d_ref, T, params)
-        diag["descriptors_score"] = int(agree - disagree)
     usable = res.status != "no_correspondences"
     if usable and (status != "ok" or prior_score > diag["descriptors_score"]):
         diag["chosen"] = "prior"
