@@ -169,11 +169,16 @@ def test_mutual_nearest_neighbours_of_repeated_descriptors():
     np.testing.assert_array_equal(plain_src, want_src)
 
 
+@pytest.mark.parametrize("k", [1, 3])
 @pytest.mark.parametrize("scale", [1e-3, 1.0, 300.0])
-def test_nearest_rows_matches_exhaustive_search_with_ties(scale):
+def test_nearest_rows_matches_exhaustive_search_with_ties(scale, k):
     # float32 first, float64 where it cannot decide: the result is the exhaustive float64
-    # search's, lowest index on ties, at descriptor scales from normalised to FPFH's
-    from mbesreg.metrics.features import _nearest_rows
+    # search's (a stable sort: lowest index on ties), at descriptor scales from normalised
+    # to FPFH's, for the nearest row and for the k nearest in order
+    from mbesreg.metrics.features import nearest_rows
+
+    def exhaustive(a, b):
+        return np.argsort(((a[:, None, :] - b[None, :, :]) ** 2).sum(-1), axis=1, kind="stable")
 
     rng = np.random.default_rng(7)
     x = rng.normal(size=(500, 33)) * scale
@@ -182,12 +187,18 @@ def test_nearest_rows_matches_exhaustive_search_with_ties(scale):
     x[5] = y[20]  # a query on that tie: index 10 wins
     x[6] = y[300] * (1 + 1e-12)  # closer than float32 can resolve
     x[7] = (y[40] + y[41]) / 2  # nearly equidistant from two rows
-    expect = ((x[:, None, :] - y[None, :, :]) ** 2).sum(-1).argmin(axis=1)
-    got = _nearest_rows(x, y, 64)
-    np.testing.assert_array_equal(got, expect)
-    assert got[5] == 10 and got[6] == 300
+    got = nearest_rows(x, y, k, 64)
+    assert got.shape == (500, k) and got.dtype == np.int64
+    np.testing.assert_array_equal(got, exhaustive(x, y)[:, :k])
+    assert got[5, 0] == 10 and got[6, 0] == 300
+    if k > 1:
+        assert got[5, 1] == 20
     # many exact ties (exact where the values are: integers times a power of two)
     grid_x = rng.integers(0, 3, size=(400, 8)) * 2.0 ** np.round(np.log2(scale))
     grid_y = rng.integers(0, 3, size=(450, 8)) * 2.0 ** np.round(np.log2(scale))
-    expect = ((grid_x[:, None] - grid_y[None]) ** 2).sum(-1).argmin(axis=1)
-    np.testing.assert_array_equal(_nearest_rows(grid_x, grid_y, 100), expect)
+    np.testing.assert_array_equal(
+        nearest_rows(grid_x, grid_y, k, 100), exhaustive(grid_x, grid_y)[:, :k]
+    )
+    # k above the number of data rows: all of them, in order; no queries: no rows
+    np.testing.assert_array_equal(nearest_rows(x[:4], y[:2], 5), exhaustive(x[:4], y[:2]))
+    assert nearest_rows(x[:0], y, k).shape == (0, k)

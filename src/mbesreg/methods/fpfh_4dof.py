@@ -61,12 +61,17 @@ def features(points: np.ndarray, params: dict, context=None) -> np.ndarray:
 def putative_correspondences(
     f_src: np.ndarray, f_ref: np.ndarray, k: int, *, workers: int = 1
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Each source descriptor with its ``k`` nearest reference descriptors (L2, k-d tree).
+    """Each source descriptor with its ``k`` nearest reference descriptors (L2, exact:
+    :func:`mbesreg.metrics.features.nearest_rows`, brute force by matrix products, which
+    beats a k-d tree in descriptor dimensions; a k-d tree for D <= 4).
 
     Returns ``(idx_src, idx_ref)``, int64 arrays of length ``N * min(k, M)``, source-major,
-    the k neighbours of a source point in order of increasing descriptor distance.
+    the k neighbours of a source point in order of increasing descriptor distance, ties to
+    the lower index. ``workers`` is the k-d tree's thread count.
     """
     from scipy.spatial import cKDTree
+
+    from mbesreg.metrics.features import nearest_rows
 
     f_src = np.asarray(f_src, dtype=np.float64)
     f_ref = np.asarray(f_ref, dtype=np.float64)
@@ -76,8 +81,11 @@ def putative_correspondences(
         return empty, empty
     if not (np.isfinite(f_src).all() and np.isfinite(f_ref).all()):
         raise ValueError("features hold non-finite values")
-    _, nn = cKDTree(f_ref).query(f_src, k=k, workers=workers)
-    nn = np.asarray(nn, dtype=np.int64).reshape(len(f_src), k)
+    if f_src.shape[1] <= 4:
+        _, nn = cKDTree(f_ref).query(f_src, k=k, workers=workers)
+        nn = np.asarray(nn, dtype=np.int64).reshape(len(f_src), k)
+    else:
+        nn = nearest_rows(f_src, f_ref, k)
     return np.repeat(np.arange(len(f_src), dtype=np.int64), k), nn.reshape(-1)
 
 

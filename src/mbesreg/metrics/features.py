@@ -32,6 +32,7 @@ __all__ = [
     "fmr_ratio_column",
     "ir_distance_column",
     "mutual_nearest_neighbours",
+    "nearest_rows",
 ]
 
 #: Inlier distance threshold of the paper's IR and FMR (metres).
@@ -68,15 +69,24 @@ def feature_sweep_columns() -> list[str]:
     )
 
 
-def _nearest_rows(queries: np.ndarray, data: np.ndarray, chunk: int) -> np.ndarray:
-    """Index of each query row's nearest data row (L2), exact, by blocks of BLAS products.
+def nearest_rows(queries: np.ndarray, data: np.ndarray, k: int = 1, chunk: int = 256) -> np.ndarray:
+    """``(N, min(k, M))`` indices of each query row's ``k`` nearest data rows (L2), nearest
+    first, exact, by blocks of BLAS products; ties between equidistant rows go to the lowest
+    index.
 
-    The squared distances (up to the per-query constant ``|q|^2``, which the argmin
+    The squared distances (up to the per-query constant ``|q|^2``, which the ranking
     ignores) are first computed in float32; every data row within twice float32's error
-    bound of a query's float32 minimum is a candidate, so the float64 minimum is among
-    them. A query with one candidate takes it; the others are decided in float64 over
-    their candidates, ties going to the lowest index.
+    bound of a query's k-th smallest float32 value is a candidate, so the k nearest in
+    float64 are among them, and the candidates are ranked by their float64 sums of squared
+    differences. With one candidate (k = 1) it is taken as it is. 7000 x 7000 32-D
+    descriptors take ~0.15 s on one core; a k-d tree needs ~2 s in that dimension.
     """
+    queries = np.asarray(queries, dtype=np.float64)
+    data = np.asarray(data, dtype=np.float64)
+    k = int(min(k, len(data)))
+    out = np.empty((len(queries), max(k, 0)), dtype=np.int64)
+    if k < 1 or len(queries) == 0:
+        return out
     d_dim = queries.shape[1]
     n_data = (data * data).sum(axis=1)
     n_data32 = n_data.astype(np.float32)
@@ -85,21 +95,30 @@ def _nearest_rows(queries: np.ndarray, data: np.ndarray, chunk: int) -> np.ndarr
     b_max = float(np.sqrt(n_data.max()))
     # |float32 - exact| <= (D + 2) u (|b|^2 + 2 |q| |b|), u = 2^-24; x 8 for safety
     tol = (8.0 * (d_dim + 2) * 2.0**-24) * (b_max * b_max + 2.0 * q_norm * b_max)
-    out = np.empty(len(queries), dtype=np.int64)
     for a in range(0, len(queries), chunk):
         q = queries[a : a + chunk]
         d = q.astype(np.float32) @ minus_2_data_t32
         d += n_data32
-        best = np.argmin(d, axis=1)
-        near = d <= (d[np.arange(len(q)), best] + tol[a : a + chunk])[:, None]
-        out[a : a + chunk] = best
-        many = np.flatnonzero(near.sum(axis=1) > 1)
-        if len(many):
-            r, c = np.nonzero(near[many])
-            exact = n_data[c] - 2.0 * np.einsum("ij,ij->i", q[many[r]], data[c])
-            order = np.lexsort((c, exact, r))
-            first = order[np.r_[True, r[order][1:] != r[order][:-1]]]
-            out[a + many[r[first]]] = c[first]
+        if k == 1:
+            best = np.argmin(d, axis=1)
+            kth = d[np.arange(len(q)), best]
+        else:
+            kth = np.partition(d, k - 1, axis=1)[:, k - 1]
+        near = d <= (kth + tol[a : a + chunk])[:, None]
+        count = near.sum(axis=1)
+        if k == 1:
+            out[a : a + chunk, 0] = best
+            rows = np.flatnonzero(count > 1)  # the others have their one candidate
+        else:
+            rows = np.arange(len(q))
+        if len(rows) == 0:
+            continue
+        r, c = np.nonzero(near[rows])
+        diff = q[rows[r]] - data[c]
+        exact = (diff * diff).sum(axis=1)
+        order = np.lexsort((c, exact, r))  # by row, then distance, then index
+        start = np.concatenate([[0], np.cumsum(count[rows])[:-1]])
+        out[a + rows] = c[order][start[:, None] + np.arange(k)]
     return out
 
 
@@ -169,8 +188,8 @@ def mutual_nearest_neighbours(
         _, j_of_i = cKDTree(f_src).query(f_ref, k=1, workers=workers)
         _, i_of_j = cKDTree(f_ref).query(f_src, k=1, workers=workers)
     else:
-        j_of_i = _nearest_rows(f_ref, f_src, chunk)
-        i_of_j = _nearest_rows(f_src, f_ref, chunk)
+        j_of_i = nearest_rows(f_ref, f_src, 1, chunk)[:, 0]
+        i_of_j = nearest_rows(f_src, f_ref, 1, chunk)[:, 0]
     idx_ref = np.flatnonzero(i_of_j[j_of_i] == np.arange(len(f_ref)))
     return j_of_i[idx_ref].astype(np.int32), idx_ref.astype(np.int32)
 
