@@ -134,5 +134,10 @@ def test_putative_correspondences_are_the_k_nearest_descriptors():
     np.testing.assert_array_equal(ps, np.repeat(np.arange(300), 3))
     dist = np.linalg.norm(f_src[:, None] - f_ref[None], axis=2)
     np.testing.assert_array_equal(pr.reshape(300, 3), np.argsort(dist, axis=1)[:, :3])
+    bs, br = fpfh_4dof.putative_correspondences(f_src, f_ref, 3, search="brute")
+    np.testing.assert_array_equal(bs, ps)
+    np.testing.assert_array_equal(br, pr)
+    with pytest.raises(ValueError, match="search must be"):
+        fpfh_4dof.putative_correspondences(f_src, f_ref, 3, search="faiss")
     empty = fpfh_4dof.putative_correspondences(np.empty((0, 33)), f_ref, 3)
     assert len(empty[0]) == len(empty[1]) == 0

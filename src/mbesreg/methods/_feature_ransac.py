@@ -54,7 +54,9 @@ def register_on_features(
     threads: int,
     seed: int,
 ) -> MethodResult:
-    """``T_ref_src`` from keypoints ``points_*`` ((K, 3) m) and their descriptors.
+    """``T_ref_src`` from keypoints ``points_*`` ((K, 3) m) and their descriptors
+    (``ransac_method: 4dof``: :func:`mbesreg.methods.fpfh_4dof.register_features`, its
+    nearest descriptors found by brute force).
 
     Status ``"ok"``, or ``"no_correspondences"`` when Open3D's RANSAC returned none (it then
     returns identity). Diagnostics: ``ransac_method``, ``seconds_ransac`` and, for Open3D,
@@ -67,8 +69,9 @@ def register_on_features(
 
         params = dict(fpfh_4dof.DEFAULTS, inlier_distance_m=p["ransac_distance_m"])
         res = fpfh_4dof.register_features(
-            points_src, points_ref, feats_src, feats_ref, params, threads=threads, seed=seed
-        )
+            points_src, points_ref, feats_src, feats_ref, params, threads=threads, seed=seed,
+            search="brute",
+        )  # fmt: skip
         res.corr_src = res.corr_ref = None
         res.diagnostics.update(
             {"ransac_method": "4dof", "seconds_ransac": round(time.perf_counter() - t0, 4)}

@@ -59,15 +59,16 @@ def features(points: np.ndarray, params: dict, context=None) -> np.ndarray:
 
 
 def putative_correspondences(
-    f_src: np.ndarray, f_ref: np.ndarray, k: int, *, workers: int = 1
+    f_src: np.ndarray, f_ref: np.ndarray, k: int, *, workers: int = 1, search: str = "kdtree"
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Each source descriptor with its ``k`` nearest reference descriptors (L2, exact:
-    :func:`mbesreg.metrics.features.nearest_rows`, brute force by matrix products, which
-    beats a k-d tree in descriptor dimensions; a k-d tree for D <= 4).
+    """Each source descriptor with its ``k`` nearest reference descriptors (L2).
 
-    Returns ``(idx_src, idx_ref)``, int64 arrays of length ``N * min(k, M)``, source-major,
-    the k neighbours of a source point in order of increasing descriptor distance, ties to
-    the lower index. ``workers`` is the k-d tree's thread count.
+    ``search``: ``"kdtree"`` (scipy's k-d tree, ``workers`` threads; FPFH's) or ``"brute"``
+    (:func:`mbesreg.metrics.features.nearest_rows`: exact, by matrix products, ties to the
+    lower index; the same neighbours 1.2-1.5x faster for the learned methods' 32-D
+    descriptors, while on FPFH's histograms it is no faster and orders their many exact ties
+    differently). Returns ``(idx_src, idx_ref)``, int64 arrays of length ``N * min(k, M)``,
+    source-major, the k neighbours of a source point in order of increasing distance.
     """
     from scipy.spatial import cKDTree
 
@@ -81,7 +82,9 @@ def putative_correspondences(
         return empty, empty
     if not (np.isfinite(f_src).all() and np.isfinite(f_ref).all()):
         raise ValueError("features hold non-finite values")
-    if f_src.shape[1] <= 4:
+    if search not in ("kdtree", "brute"):
+        raise ValueError(f"search must be 'kdtree' or 'brute', got {search!r}")
+    if search == "kdtree" or f_src.shape[1] <= 4:
         _, nn = cKDTree(f_ref).query(f_src, k=k, workers=workers)
         nn = np.asarray(nn, dtype=np.int64).reshape(len(f_src), k)
     else:
@@ -90,9 +93,11 @@ def putative_correspondences(
 
 
 def register_features(
-    points_src, points_ref, f_src, f_ref, params, *, threads=1, seed: int = 0
-) -> MethodResult:
-    """Matching + 4-DoF RANSAC given the two clouds' (N, 33) / (M, 33) descriptors.
+    points_src, points_ref, f_src, f_ref, params, *, threads=1, seed: int = 0,
+    search: str = "kdtree",
+) -> MethodResult:  # fmt: skip
+    """Matching + 4-DoF RANSAC given the two clouds' (N, 33) / (M, 33) descriptors
+    (``search``: how :func:`putative_correspondences` finds the nearest ones).
 
     Everything of :func:`register` after the FPFH features (for stage timings). The result
     carries the descriptors (``features_src``/``features_ref``) for the runner to derive the
@@ -111,7 +116,7 @@ def register_features(
         put_src, put_ref = put_src.astype(np.int64), put_ref.astype(np.int64)
     else:
         put_src, put_ref = putative_correspondences(
-            f_src, f_ref, int(params["feature_knn"]), workers=workers
+            f_src, f_ref, int(params["feature_knn"]), workers=workers, search=search
         )
     T, mask, n_iter = ransac_4dof(
         points_src,
