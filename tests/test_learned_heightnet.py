@@ -281,6 +281,28 @@ def test_pipeline_recovers_a_known_pose_on_a_simulated_pair(zoo_model, survey_pa
     assert ("prior_score" in d) == (d["prior_status"] != "skipped")
 
 
+def test_a_confident_hypothesis_ends_the_search(zoo_model, survey_pair):
+    """Without ``confident_score`` all ``n_hypotheses`` RANSAC runs that find enough inliers
+    are drawn; with it at the first hypothesis's score the search stops there and keeps it;
+    the scores recorded are the height agreement of each hypothesis."""
+    from mbesreg.learned.heightnet.pose import POSE_DEFAULTS, coarse_pose, describe
+
+    model, _ = zoo_model
+    d_src = describe(model, survey_pair.points_src)
+    d_ref = describe(model, survey_pair.points_ref)
+    p = {**POSE_DEFAULTS, "n_hypotheses": 4, "min_inliers": 3}
+    _, _, d_all, _ = coarse_pose(d_src, d_ref, {**p, "confident_score": None}, seed=3)
+    assert len(d_all["hypotheses"]) >= 2
+    first = d_all["hypotheses"][0][0]
+    T_one, status, d_one, _ = coarse_pose(d_src, d_ref, {**p, "confident_score": first}, seed=3)
+    assert status == "ok" and d_one["hypotheses"] == d_all["hypotheses"][:1]
+    assert d_one["hypothesis"] == 0 and d_one["ransac_iterations"] < d_all["ransac_iterations"]
+    rre, rte = _errors(T_one, survey_pair.T_ref_src_gt)
+    assert rre < 1.0 and rte < 2.0, (rre, rte)  # the first, confident hypothesis is right
+    best = max(h[0] for h in d_all["hypotheses"])
+    assert d_all["hypotheses"][d_all["hypothesis"]][0] == best
+
+
 def _near_prior_pair(pair):
     """The pair's source moved onto the reference by the ground truth, then off it by a
     small known ``T_ref_src`` (1.5 deg of yaw, 2.0 / -1.5 / 0.3 m): GICP from the identity
@@ -328,7 +350,7 @@ def test_prior_wins_only_on_a_higher_height_score(zoo_model, survey_pair):
     d_src, d_ref = describe(model, src), describe(model, survey_pair.points_ref)
     wrong = T_small.copy()
     wrong[0, 3] += 20.0
-    ungated = {**POSE_DEFAULTS, "prior_score_gate": None}
+    ungated = {**POSE_DEFAULTS, "confident_score": None}
     diag = {}
     T, status = _with_prior(src, survey_pair.points_ref, d_src, d_ref, wrong, "ok",
                             ungated, 1, diag)  # fmt: skip
@@ -343,7 +365,7 @@ def test_prior_wins_only_on_a_higher_height_score(zoo_model, survey_pair):
 
 def test_prior_is_skipped_above_the_score_gate(zoo_model, survey_pair):
     """The true pose scores some hundred cells on the near-prior pair: with
-    ``prior_score_gate`` at or below that score GICP is not run (no ``prior_score``,
+    ``confident_score`` at or below that score GICP is not run (no ``prior_score``,
     ``prior_status: skipped``) and the estimate is kept; one cell above it, the prior runs
     and its score is recorded."""
     from mbesreg.learned.heightnet.pose import (
@@ -361,13 +383,13 @@ def test_prior_is_skipped_above_the_score_gate(zoo_model, survey_pair):
     assert score > 100
     diag = {}
     T, status = _with_prior(src, survey_pair.points_ref, d_src, d_ref, T_small, "ok",
-                            {**POSE_DEFAULTS, "prior_score_gate": score}, 1, diag)  # fmt: skip
+                            {**POSE_DEFAULTS, "confident_score": score}, 1, diag)  # fmt: skip
     assert diag == {"descriptors_score": score, "chosen": "descriptors",
                     "prior_status": "skipped"}  # fmt: skip
     assert np.array_equal(T, T_small) and status == "ok"
     diag = {}
     _with_prior(src, survey_pair.points_ref, d_src, d_ref, T_small, "ok",
-                {**POSE_DEFAULTS, "prior_score_gate": score + 1}, 1, diag)  # fmt: skip
+                {**POSE_DEFAULTS, "confident_score": score + 1}, 1, diag)  # fmt: skip
     assert diag["prior_status"] != "skipped" and "prior_score" in diag
 
 

@@ -4,14 +4,14 @@ Per cloud (``context.model`` from :func:`load_model`): a plane-removed height ma
 model's grid (2 m cells for the shipped profiles) and a unit descriptor per occupied cell
 (:mod:`mbesreg.learned.heightnet`). The cells are matched (mutual nearest neighbours), a
 4-DoF (yaw + translation) RANSAC on the matched cells' keypoints (cell centre x, y, mean z)
-gives up to ``n_hypotheses`` hypotheses (each rerun on the matches the earlier ones left),
-the one whose moved source cells agree best in height with the reference map is the coarse
-``T_ref_src``, and ``fine: gicp_small`` refines it (``T = T_fine @
-T_coarse``; ``fine: none`` returns the coarse one). With ``prior: gicp_small`` (the
-default) GICP also runs from the identity, the navigation prior, and its estimate is kept
-instead where its heights agree better; it runs only where the descriptors' estimate scores
-below ``prior_score_gate``. See :mod:`mbesreg.learned.heightnet.pose` for
-every parameter.
+gives up to ``n_hypotheses`` hypotheses (each rerun on the matches the earlier ones left;
+the first scoring ``confident_score`` ends the search), the one whose moved source cells
+agree best in height with the reference map is the coarse ``T_ref_src``, and ``fine:
+gicp_small`` refines it (``T = T_fine @ T_coarse``; ``fine: none`` returns the coarse one).
+With ``prior: gicp_small`` (the default) GICP also runs from the identity, the navigation
+prior, and its estimate is kept instead where its heights agree better; it runs only where
+the descriptors' estimate scores below ``confident_score``. See
+:mod:`mbesreg.learned.heightnet.pose` for every parameter.
 
 Result: ``status`` ``"ok"``; ``"no_consensus"`` (identity) when no RANSAC hypothesis has
 ``min_inliers`` inliers and no prior is used, ``"no_correspondences"`` without matches. The
@@ -55,10 +55,12 @@ DEFAULTS: dict = {
     "min_inliers": 6,
     # hypotheses: RANSAC reruns on the matches left over by the earlier ones; the one whose
     # moved source cells agree best in height with the reference map (cells within
-    # verify_agree_m minus cells beyond verify_disagree_m) is kept
+    # verify_agree_m minus cells beyond verify_disagree_m) is kept; the first scoring
+    # confident_score or more ends the search (null: all n_hypotheses are drawn)
     "n_hypotheses": 6,
     "verify_agree_m": 0.5,
     "verify_disagree_m": 1.5,
+    "confident_score": 450,
     # fine stage: gicp_small from the coarse estimate (first fine_wide_iterations at
     # fine_wide_distance_m, then up to fine_max_iterations at 1.5 m), or none; a fine step larger
     # than fine_max_shift_m / fine_max_rotation_deg is rejected (the coarse estimate kept)
@@ -71,10 +73,9 @@ DEFAULTS: dict = {
     # the navigation prior: gicp_small also registers from the identity (up to
     # prior_max_iterations), and whichever final estimate agrees better with the reference
     # heights is kept; none: the descriptors' estimate alone. The prior is not run where the
-    # descriptors' estimate scores prior_score_gate or more (null: run it on every pair)
+    # descriptors' estimate scores confident_score or more (null: on every pair)
     "prior": "gicp_small",
     "prior_max_iterations": 300,
-    "prior_score_gate": 450,
 }
 
 

@@ -9,7 +9,11 @@ points, :mod:`.raster`), and :func:`mbesreg.registration4dof.ransac_4dof` estima
 ``n_hypotheses`` times, each run on the matches that are no inlier of an earlier one. Each
 hypothesis is verified on the height maps (:func:`height_agreement`): the source cells it
 moves onto occupied reference cells whose mean height is within ``verify_agree_m``, minus
-those farther than ``verify_disagree_m``; the best is the coarse estimate. (On the default
+those farther than ``verify_disagree_m``; the best is the coarse estimate. The first
+hypothesis that scores ``confident_score`` or more (450 cells of 2 m are 1800 m^2 of
+seafloor matching in height) ends the search: on a nearly flat seafloor every placement of
+the overlap agrees in height, so later hypotheses, which RANSAC supports with fewer
+inliers, would win by covering more cells. (On the default
 test pairs at 10 % effective overlap a wrong hypothesis often has more RANSAC inliers than
 the true one, about 100 against 60, while the true one's heights agree in 100-400 cells
 and disagree in 0-2.) No hypothesis with ``min_inliers`` inliers is a failure (``status
@@ -34,10 +38,10 @@ and replaces the descriptors' final estimate when its score is higher, or when t
 descriptors found no consensus (``diagnostics["chosen"]``: ``descriptors`` or ``prior``;
 both scores are kept). It matters at the lowest overlaps, where the strip the clouds share
 holds too few distinctive cells for the descriptors while GICP from a close start still
-aligns it. Where the descriptors' estimate already scores ``prior_score_gate`` or more
-(agreeing minus disagreeing cells; 450 cells of 2 m are 1800 m^2 of seafloor matching in
-height), the prior is not run (``prior_status: "skipped"``); ``prior_score_gate: null`` runs
-it on every pair. ``prior: none`` keeps the descriptors' estimate alone.
+aligns it. Where the descriptors' final estimate already scores ``confident_score`` or more,
+the prior is not run (``prior_status: "skipped"``). ``confident_score: null`` draws all
+``n_hypotheses`` and runs the prior on every pair; ``prior: none`` keeps the descriptors'
+estimate alone.
 """
 
 from __future__ import annotations
@@ -114,7 +118,8 @@ def coarse_pose(
 
     Up to ``n_hypotheses`` RANSAC runs, each on the matches that are not inliers of an
     earlier hypothesis; every hypothesis with at least ``min_inliers`` inliers is scored
-    by :func:`height_agreement` (agreeing minus disagreeing cells) and the best one kept.
+    by :func:`height_agreement` (agreeing minus disagreeing cells) and the best one kept;
+    one scoring ``confident_score`` or more ends the search.
     """
     p = params
     modes = ["mutual", "knn"] if p["matching"] == "both" else [p["matching"]]
@@ -129,6 +134,8 @@ def coarse_pose(
     rng = np.random.default_rng(seed)
     for set_i, set_j in sets:
         n_iter += _hypotheses(d_src, d_ref, set_i, set_j, p, rng, hyps)
+        if _confident(hyps, p):
+            break
     diag["ransac_iterations"] = n_iter
     diag["hypotheses"] = [[int(h[0]), int(h[1])] for h in hyps]
     if not hyps:
@@ -139,12 +146,21 @@ def coarse_pose(
     return hyps[k][2], "ok", diag, (mi, mj)
 
 
+def _confident(hyps: list, p: dict) -> bool:
+    """Whether a hypothesis of ``hyps`` scores ``confident_score`` or more."""
+    gate = p.get("confident_score")
+    return gate is not None and any(h[0] >= float(gate) for h in hyps)
+
+
 def _hypotheses(d_src, d_ref, mi, mj, p, rng, hyps: list) -> int:
     """Append ``(score, n_inliers, T)`` of up to ``n_hypotheses`` sequential RANSAC runs on
-    the matches ``(mi, mj)`` to ``hyps``; returns the samples drawn."""
+    the matches ``(mi, mj)`` to ``hyps``, stopping after a confident one; returns the
+    samples drawn."""
     free = np.ones(len(mi), dtype=bool)
     n_iter = 0
     for _ in range(max(1, int(p["n_hypotheses"]))):
+        if _confident(hyps, p):
+            break
         idx = np.nonzero(free)[0]
         if len(idx) < 2:
             break
@@ -223,14 +239,13 @@ def fine_pose(
 def _with_prior(points_src, points_ref, d_src, d_ref, T, status, params, threads, diag):
     """``(T_ref_src, status)``: the descriptors' final estimate or ``gicp_small`` from the
     identity, whichever agrees better in height; the prior is not run where the descriptors'
-    estimate scores at least ``prior_score_gate`` (module docstring); fills ``diag``."""
+    estimate scores at least ``confident_score`` (module docstring); fills ``diag``."""
     from mbesreg.methods import gicp_small
 
     if status == "ok":
         agree, disagree = height_agreement(d_src, d_ref, T, params)
         diag["descriptors_score"] = int(agree - disagree)
-        gate = params.get("prior_score_gate")
-        if gate is not None and diag["descriptors_score"] >= float(gate):
+        if _confident([(diag["descriptors_score"],)], params):
             diag.update({"chosen": "descriptors", "prior_status": "skipped"})
             return T, status
     gp = {**gicp_small.DEFAULTS, "max_iterations": int(params["prior_max_iterations"])}
