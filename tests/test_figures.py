@@ -465,3 +465,41 @@ def test_methods_with_identical_features_share_one_tsne(pair_files, monkeypatch)
     ]
     np.testing.assert_array_equal(offsets[0], offsets[1])
     assert not np.array_equal(offsets[0], offsets[2])
+
+
+def test_pdf_of_rasterised_artists_keeps_copies_not_whole_canvases(tmp_path):
+    """Each rasterised artist reaches the PDF writer as a view into a canvas the size of the
+    whole figure; while saving, the writer is handed a copy of the cropped pixels instead
+    (the canvas can then be freed), the file's bytes are the same as matplotlib's own, and
+    the writer is restored afterwards."""
+    from matplotlib.backends import backend_pdf
+
+    from mbesreg import plotstyle
+
+    rng = np.random.default_rng(0)
+    with plotstyle.rc_context():
+        fig = Figure(figsize=(6, 8))
+        for ax in fig.subplots(3, 2).flat:
+            p = rng.random((500, 2))
+            ax.scatter(p[:, 0], p[:, 1], s=1, linewidths=0, rasterized=True)
+    original = backend_pdf.PdfFile.imageObject
+    stored = []
+
+    def spy(self, image):
+        stored.append(image)
+        return original(self, image)
+
+    backend_pdf.PdfFile.imageObject = spy
+    try:
+        with plotstyle.rc_context():
+            fig.savefig(tmp_path / "plain.pdf", format="pdf", metadata=figures.PDF_METADATA)
+        n_plain = len(stored)
+        figures.save_figure(fig, tmp_path / "copied.pdf")  # wraps the spy while it saves
+        assert backend_pdf.PdfFile.imageObject is spy
+    finally:
+        backend_pdf.PdfFile.imageObject = original
+    assert n_plain == 6 and all(im.base is not None for im in stored[:n_plain])  # views
+    copies = stored[n_plain:]
+    assert len(copies) == 6 and all(im.base is None for im in copies)
+    assert (tmp_path / "copied.pdf").read_bytes() == (tmp_path / "plain.pdf").read_bytes()
+    assert backend_pdf.PdfFile.imageObject is original

@@ -25,6 +25,7 @@ markers, labels per method) come from :mod:`mbesreg.plotstyle`.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -80,12 +81,39 @@ FeatureFn = Callable[[np.ndarray], np.ndarray]
 # Saving
 
 
+@contextlib.contextmanager
+def _pdf_images_copied():
+    """While active, matplotlib's PDF writer keeps a copy of each image it is given.
+
+    For every rasterised artist, matplotlib's mixed-mode renderer paints a canvas the size
+    of the whole figure, crops it with a slice and hands the PDF writer that view, which
+    keeps it until the file is closed: every full-figure canvas stays alive. The example-pair
+    figure (21 rows, about 80 rasterised point clouds) then needs about 3.2 GB to write
+    its PDF; with the cropped pixels copied it needs 0.02 GB. The bytes written are the same.
+    """
+    from matplotlib.backends import backend_pdf
+
+    original = backend_pdf.PdfFile.imageObject
+
+    def image_object(self, image):
+        if isinstance(image, np.ndarray) and image.base is not None:
+            image = np.array(image)  # a copy, not a view that pins its whole canvas
+        return original(self, image)
+
+    backend_pdf.PdfFile.imageObject = image_object
+    try:
+        yield
+    finally:
+        backend_pdf.PdfFile.imageObject = original
+
+
 def save_figure(fig: Figure, *paths: str | Path) -> None:
     """Write ``fig`` to each path (format from the suffix: ``.png``, ``.pdf``, ``.svg``).
 
     Dates, software and producer entries are left out and the rc settings of
     :func:`mbesreg.plotstyle.rc_context` apply, so the same figure gives the same bytes.
-    Each file is written atomically.
+    Each file is written atomically. A PDF keeps only the cropped pixels of each rasterised
+    artist in memory (:func:`_pdf_images_copied`).
     """
     if not paths:
         raise ValueError("no output path given")
@@ -100,7 +128,8 @@ def save_figure(fig: Figure, *paths: str | Path) -> None:
                 meta = {"Date": None, "Creator": None}
             else:
                 raise ValueError(f"{path}: unsupported figure format {fmt!r}")
-            with atomic_file(path) as tmp:
+            copied = _pdf_images_copied() if fmt == "pdf" else contextlib.nullcontext()
+            with atomic_file(path) as tmp, copied:
                 fig.savefig(tmp, format=fmt, metadata=meta)
 
 
