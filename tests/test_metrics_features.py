@@ -199,6 +199,9 @@ def test_nearest_rows_matches_exhaustive_search_with_ties(scale, k):
     np.testing.assert_array_equal(
         nearest_rows(grid_x, grid_y, k, 100), exhaustive(grid_x, grid_y)[:, :k]
     )
+    # the candidates ranked a few rows at a time: the same result
+    np.testing.assert_array_equal(nearest_rows(grid_x, grid_y, k, 100, max_candidates=50),
+                                  exhaustive(grid_x, grid_y)[:, :k])  # fmt: skip
     # k above the number of data rows: all of them, in order; no queries: no rows
     np.testing.assert_array_equal(nearest_rows(x[:4], y[:2], 5), exhaustive(x[:4], y[:2]))
     assert nearest_rows(x[:0], y, k).shape == (0, k)

@@ -69,7 +69,13 @@ def feature_sweep_columns() -> list[str]:
     )
 
 
-def nearest_rows(queries: np.ndarray, data: np.ndarray, k: int = 1, chunk: int = 256) -> np.ndarray:
+def nearest_rows(
+    queries: np.ndarray,
+    data: np.ndarray,
+    k: int = 1,
+    chunk: int = 256,
+    max_candidates: int = 1 << 18,
+) -> np.ndarray:
     """``(N, min(k, M))`` indices of each query row's ``k`` nearest data rows (L2), nearest
     first, exact, by blocks of BLAS products; ties between equidistant rows go to the lowest
     index.
@@ -78,7 +84,8 @@ def nearest_rows(queries: np.ndarray, data: np.ndarray, k: int = 1, chunk: int =
     ignores) are first computed in float32; every data row within twice float32's error
     bound of a query's k-th smallest float32 value is a candidate, so the k nearest in
     float64 are among them, and the candidates are ranked by their float64 sums of squared
-    differences. With one candidate (k = 1) it is taken as it is. 7000 x 7000 32-D
+    differences, about ``max_candidates`` at a time (near-identical descriptors make every
+    row a candidate). With one candidate (k = 1) it is taken as it is. 7000 x 7000 32-D
     descriptors take ~0.15 s on one core; a k-d tree needs ~2 s in that dimension.
     """
     queries = np.asarray(queries, dtype=np.float64)
@@ -111,14 +118,18 @@ def nearest_rows(queries: np.ndarray, data: np.ndarray, k: int = 1, chunk: int =
             rows = np.flatnonzero(count > 1)  # the others have their one candidate
         else:
             rows = np.arange(len(q))
-        if len(rows) == 0:
-            continue
-        r, c = np.nonzero(near[rows])
-        diff = q[rows[r]] - data[c]
-        exact = (diff * diff).sum(axis=1)
-        order = np.lexsort((c, exact, r))  # by row, then distance, then index
-        start = np.concatenate([[0], np.cumsum(count[rows])[:-1]])
-        out[a + rows] = c[order][start[:, None] + np.arange(k)]
+        # rank the candidates in groups of rows holding about max_candidates of them
+        group = (np.cumsum(count[rows]) - 1) // max_candidates
+        for g in np.unique(group):
+            sub = rows[group == g]
+            r, c = np.nonzero(near[sub])
+            diff = q[sub[r]]
+            diff -= data[c]
+            diff *= diff
+            exact = diff.sum(axis=1)
+            order = np.lexsort((c, exact, r))  # by row, then distance, then index
+            start = np.concatenate([[0], np.cumsum(count[sub])[:-1]])
+            out[a + sub] = c[order][start[:, None] + np.arange(k)]
     return out
 
 
