@@ -296,17 +296,16 @@ def run_pairs(
         target = adapter_module if ":" in adapter_module else f"{adapter_module}:register"
     model_from = "checkpoint" if info.learned else ("params" if info.loads_model else None)
     opened = [(open_pairs(p, c), int(a), int(b)) for p, c, a, b in blocks]
-    tasks = [(data, j) for data, a, b in opened for j in range(a, b)]
+    tasks = [(data, j, str(data.table["pair_id"].iloc[j])) for data, a, b in opened
+             for j in range(a, b)]  # fmt: skip
     stored = None
     if stored_coarse:  # only this shard's rows of the coarse method's level files
-        ids = [str(data.table["pair_id"].iloc[j]) for data, j in tasks]
-        stored = stored_rows(stored_coarse, ids)
+        stored = stored_rows(stored_coarse, [pair_id for _, _, pair_id in tasks])
     rows = []
     worker = None
     try:
-        for data, j in tqdm(tasks, desc=f"{method} {desc}".strip(), unit="pair",
-                            disable=not progress):  # fmt: skip
-            pair_id = str(data.table["pair_id"].iloc[j])
+        for data, j, pair_id in tqdm(tasks, desc=f"{method} {desc}".strip(), unit="pair",
+                                     disable=not progress):  # fmt: skip
             if stored is not None and pair_id not in stored:
                 names = ", ".join(str(f) for f in stored_coarse)
                 rows.append(_row(pair_id, method, adapter, threads, np.eye(4),

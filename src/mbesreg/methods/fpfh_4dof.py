@@ -74,6 +74,8 @@ def putative_correspondences(
 
     from mbesreg.metrics.features import nearest_rows
 
+    if search not in ("kdtree", "brute"):
+        raise ValueError(f"search must be 'kdtree' or 'brute', got {search!r}")
     f_src = np.asarray(f_src, dtype=np.float64)
     f_ref = np.asarray(f_ref, dtype=np.float64)
     k = int(min(k, len(f_ref)))
@@ -82,8 +84,6 @@ def putative_correspondences(
         return empty, empty
     if not (np.isfinite(f_src).all() and np.isfinite(f_ref).all()):
         raise ValueError("features hold non-finite values")
-    if search not in ("kdtree", "brute"):
-        raise ValueError(f"search must be 'kdtree' or 'brute', got {search!r}")
     if search == "kdtree" or f_src.shape[1] <= 4:
         _, nn = cKDTree(f_ref).query(f_src, k=k, workers=workers)
         nn = np.asarray(nn, dtype=np.int64).reshape(len(f_src), k)

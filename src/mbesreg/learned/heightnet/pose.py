@@ -134,7 +134,7 @@ def coarse_pose(
     rng = np.random.default_rng(seed)
     for set_i, set_j in sets:
         n_iter += _hypotheses(d_src, d_ref, set_i, set_j, p, rng, hyps)
-        if _confident(hyps, p):
+        if any(_confident(h[0], p) for h in hyps):
             break
     diag["ransac_iterations"] = n_iter
     diag["hypotheses"] = [[int(h[0]), int(h[1])] for h in hyps]
@@ -146,10 +146,10 @@ def coarse_pose(
     return hyps[k][2], "ok", diag, (mi, mj)
 
 
-def _confident(hyps: list, p: dict) -> bool:
-    """Whether a hypothesis of ``hyps`` scores ``confident_score`` or more."""
+def _confident(score: float, p: dict) -> bool:
+    """Whether a height-agreement ``score`` reaches ``confident_score`` (never when null)."""
     gate = p.get("confident_score")
-    return gate is not None and any(h[0] >= float(gate) for h in hyps)
+    return gate is not None and score >= float(gate)
 
 
 def _hypotheses(d_src, d_ref, mi, mj, p, rng, hyps: list) -> int:
@@ -159,8 +159,6 @@ def _hypotheses(d_src, d_ref, mi, mj, p, rng, hyps: list) -> int:
     free = np.ones(len(mi), dtype=bool)
     n_iter = 0
     for _ in range(max(1, int(p["n_hypotheses"]))):
-        if _confident(hyps, p):
-            break
         idx = np.nonzero(free)[0]
         if len(idx) < 2:
             break
@@ -185,6 +183,8 @@ def _hypotheses(d_src, d_ref, mi, mj, p, rng, hyps: list) -> int:
         free[idx[mask]] = False
         agree, disagree = height_agreement(d_src, d_ref, T, p)
         hyps.append((agree - disagree, n_in, T))
+        if _confident(agree - disagree, p):
+            break
     return n_iter
 
 
@@ -245,7 +245,7 @@ def _with_prior(points_src, points_ref, d_src, d_ref, T, status, params, threads
     if status == "ok":
         agree, disagree = height_agreement(d_src, d_ref, T, params)
         diag["descriptors_score"] = int(agree - disagree)
-        if _confident([(diag["descriptors_score"],)], params):
+        if _confident(diag["descriptors_score"], params):
             diag.update({"chosen": "descriptors", "prior_status": "skipped"})
             return T, status
     gp = {**gicp_small.DEFAULTS, "max_iterations": int(params["prior_max_iterations"])}
