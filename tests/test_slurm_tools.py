@@ -9,6 +9,7 @@ import os
 import shutil
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import pyarrow as pa
@@ -52,16 +53,41 @@ def _as_nobody():
     return [setpriv, "--reuid=65534", "--regid=65534", "--clear-groups"]
 
 
+@pytest.fixture
+def open_copy_of_tools():
+    """A copy of tools/local-slurm in a folder every user can read, and beside it a state
+    folder every user can write (the checkout itself may sit in a folder only its owner can
+    enter, as root's home or any ``mktemp -d`` folder does)."""
+    top = Path(tempfile.mkdtemp(prefix="mbesreg-slurm-tools-"))
+    try:
+        tools = top / "tools"
+        shutil.copytree(TOOLS, tools)
+        writable = top / "writable"
+        writable.mkdir()
+        for d in (top, tools):
+            d.chmod(0o755)
+        writable.chmod(0o777)
+        yield tools, writable
+    finally:
+        shutil.rmtree(top)
+
+
 @pytest.mark.parametrize("script", SCRIPTS)
-def test_scripts_refuse_to_run_without_root(script, tmp_path):
+def test_scripts_refuse_to_run_without_root(script, open_copy_of_tools):
     prefix = _as_nobody()
     if prefix is None:
         pytest.skip("no setpriv to drop root")
-    env = {**os.environ, "MBESREG_SLURM_STATE": str(tmp_path / "state")}
-    r = _run([*prefix, str(TOOLS / script)], env=env, cwd="/")
+    tools, writable = open_copy_of_tools
+    state = writable / "state"
+    env = {**os.environ, "MBESREG_SLURM_STATE": str(state)}
+    # the script itself is reachable and readable by the unprivileged user ...
+    r = _run([*prefix, "test", "-r", str(tools / script)], env=env, cwd="/")
+    assert r.returncode == 0, f"{tools / script} not readable after dropping root"
+    # ... who could create the state folder, so its absence below is the script's doing
+    r = _run([*prefix, str(tools / script)], env=env, cwd="/")
     assert r.returncode != 0
-    assert "must run as root" in r.stderr
-    assert not (tmp_path / "state").exists()
+    assert "must run as root" in r.stderr, r.stderr
+    assert not state.exists()
 
 
 def _parse_profile(env):
@@ -100,8 +126,8 @@ def test_profile_takes_account_and_partitions_from_the_environment():
 
 
 # --- compare_runs.py -----------------------------------------------------------------------
-def _predictions(runtime=0.5, t0=0.0, seconds=0.1, fitness=0.9):
-    diag = json.dumps({"ransac_method": "open3d", "seconds_ransac": seconds})
+def _predictions(runtime=0.5, t0=0.0, seconds=0.1, fitness=0.9, diag=None):
+    diag = json.dumps(diag or {"ransac_method": "open3d", "seconds_ransac": seconds})
     return pa.table(
         {
             "pair_id": ["p0", "p1"],
@@ -159,6 +185,58 @@ def test_compare_runs_ignores_only_the_timers(tmp_path):
     d = _make_run(tmp_path / "d", fitness=0.8)
     r = _compare(a, d)
     assert r.returncode == 1 and "column fitness" in r.stdout
+
+
+def _two_stage_diagnostics(seconds=0.1, runtime=0.4, coarse_iterations=100, status="ok"):
+    """Diagnostics shaped as a two-stage method's: the stages' summaries nest their own."""
+    return {
+        "T_coarse": [1.0] * 16,
+        "coarse": {
+            "adapter": "fcgf",
+            "runtime_s": runtime,
+            "iterations": coarse_iterations,
+            "diagnostics": {"seconds_features": seconds, "seconds_ransac": 2 * seconds},
+        },
+        "fine": {"adapter": "gicp_small", "runtime_s": runtime / 2, "status": status,
+                 "diagnostics": {"rounds": [{"seconds": seconds, "points": 7}]}},
+    }  # fmt: skip
+
+
+def test_strip_timers_finds_timers_at_any_depth():
+    sys.path.insert(0, str(TOOLS))
+    try:
+        from compare_runs import strip_timers
+    finally:
+        sys.path.remove(str(TOOLS))
+    kept, timers = strip_timers(json.dumps(_two_stage_diagnostics()))
+    assert timers == {
+        "coarse.runtime_s": 0.4,
+        "coarse.diagnostics.seconds_features": 0.1,
+        "coarse.diagnostics.seconds_ransac": 0.2,
+        "fine.runtime_s": 0.2,
+        "fine.diagnostics.rounds.0.seconds": 0.1,
+    }
+    assert kept == {
+        "T_coarse": [1.0] * 16,
+        "coarse": {"adapter": "fcgf", "iterations": 100, "diagnostics": {}},
+        "fine": {"adapter": "gicp_small", "status": "ok",
+                 "diagnostics": {"rounds": [{"points": 7}]}},
+    }  # fmt: skip
+
+
+def test_compare_runs_ignores_nested_timers_only(tmp_path):
+    a = _make_run(tmp_path / "a", diag=_two_stage_diagnostics())
+    b = _make_run(tmp_path / "b", diag=_two_stage_diagnostics(seconds=3.0, runtime=9.0))
+    r = _compare(a, b)
+    assert r.returncode == 0, r.stdout
+    for field in ("coarse.runtime_s", "coarse.diagnostics.seconds_ransac", "fine.runtime_s"):
+        assert f"diagnostics.{field}" in r.stdout, r.stdout
+    # every other nested field is still compared
+    for kw, shown in ((dict(coarse_iterations=101), "coarse"), (dict(status="fail"), "fine")):
+        c = _make_run(tmp_path / f"c-{shown}", diag=_two_stage_diagnostics(**kw))
+        r = _compare(a, c)
+        assert r.returncode == 1, r.stdout
+        assert "column diagnostics: 1/2 rows differ" in r.stdout, r.stdout
 
 
 def test_compare_runs_reports_changed_and_missing_files(tmp_path):

@@ -11,9 +11,11 @@ Compared, file by file:
   compared by content, and reported as such).
 * predictions: every ``predictions/<method>/<split>/overlap~<r>.parquet``: every column
   and every diagnostics field, except the wall-clock measurements, which no two runs share:
-  the column ``runtime_s`` (time of the registration call) and the ``diagnostics`` JSON
-  fields named ``seconds_*`` (``seconds_features``, ``seconds_ransac``,
-  ``seconds_registration``: timers inside the adapters).
+  the column ``runtime_s`` (time of the registration call) and, at any depth of the
+  ``diagnostics`` JSON, every field whose key is a timer by :func:`is_time_key`
+  (``seconds_*`` such as ``seconds_features`` and ``seconds_ransac``, ``runtime_s`` and
+  ``*_time_s``): the adapters' own timers, and those of the stages that a two-stage
+  method's diagnostics nest (``coarse.diagnostics.seconds_ransac``, ``fine.runtime_s``).
 * metrics: every ``metrics/<method>/<split>/overlap~<r>.parquet`` and
   ``metrics/<method>.parquet``: every column except ``runtime_s`` (joined from the
   predictions into the per-method file).
@@ -46,7 +48,14 @@ from pathlib import Path
 
 # the wall-clock measurements: different in every run, excluded from the comparison
 TIME_COLUMNS = ("runtime_s",)
-TIME_DIAGNOSTICS_PREFIX = "seconds_"
+
+
+def is_time_key(key) -> bool:
+    """Whether a diagnostics or training-log key names a wall-clock measurement: ``runtime_s``,
+    ``seconds`` / ``seconds_*`` or ``*_time_s``."""
+    return isinstance(key, str) and (
+        key in TIME_COLUMNS or key.startswith("seconds") or key.endswith("_time_s")
+    )
 
 
 def sha256(path: Path) -> str:
@@ -103,13 +112,30 @@ def close_value(x, y, rtol: float, atol: float) -> bool:
     return False
 
 
+def _split_timers(value, path: str, timers: dict):
+    """``value`` without its timer fields at any depth (dicts inside dicts and lists); the
+    timers go to ``timers`` keyed by their dotted path (list items by index)."""
+    if isinstance(value, dict):
+        out = {}
+        for k, v in value.items():
+            p = f"{path}.{k}" if path else str(k)
+            if is_time_key(k):
+                timers[p] = v
+            else:
+                out[k] = _split_timers(v, p, timers)
+        return out
+    if isinstance(value, list):
+        return [_split_timers(v, f"{path}.{i}", timers) for i, v in enumerate(value)]
+    return value
+
+
 def strip_timers(diagnostics):
-    """A diagnostics JSON string parsed, split into (other fields, ``seconds_*`` fields)."""
+    """A diagnostics JSON string parsed, split into (the fields that are not timers, the
+    timers by dotted path, e.g. ``coarse.diagnostics.seconds_ransac``)."""
     if diagnostics is None:
         return None, {}
-    d = json.loads(diagnostics)
-    timers = {k: v for k, v in d.items() if k.startswith(TIME_DIAGNOSTICS_PREFIX)}
-    return {k: v for k, v in d.items() if k not in timers}, timers
+    timers: dict = {}
+    return _split_timers(json.loads(diagnostics), "", timers), timers
 
 
 class Report:
@@ -234,11 +260,6 @@ def find_survey(run: Path) -> str:
     return surveys[0]
 
 
-# training-log fields that are wall-clock measurements
-def _is_time_key(key) -> bool:
-    return isinstance(key, str) and (key.endswith("_time_s") or key.startswith("seconds"))
-
-
 def compare_checkpoints(a: Path, b: Path) -> list[str]:
     """Differences between two checkpoints, tensors exactly, timings left out."""
     import torch
@@ -250,7 +271,7 @@ def compare_checkpoints(a: Path, b: Path) -> list[str]:
     def walk(x, y, path):
         if len(out) >= 5:
             return
-        if path in ("config/init_checkpoint",) or _is_time_key(path.rsplit("/", 1)[-1]):
+        if path in ("config/init_checkpoint",) or is_time_key(path.rsplit("/", 1)[-1]):
             return
         if isinstance(x, torch.Tensor) or isinstance(y, torch.Tensor):
             ok = (isinstance(x, torch.Tensor) and isinstance(y, torch.Tensor)
@@ -396,7 +417,7 @@ def main(argv=None) -> int:
     else:
         print(
             "compare_runs: equal (pairs byte for byte; predictions and metrics every column "
-            "but runtime_s and the diagnostics' seconds_* fields; checkpoints every tensor)"
+            "but runtime_s and the diagnostics' timers at any depth; checkpoints every tensor)"
         )
     if args.json:
         out = {
