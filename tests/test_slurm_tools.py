@@ -119,7 +119,8 @@ def test_profile_takes_account_and_partitions_from_the_environment():
     # the GPU partition falls back to the CPU one
     assert "train_model:slurm_partition='cpu'" in d["set-resources"]
     assert d["executor"] == "slurm"
-    assert "predict_shard=predict" in d["groups"] and "metrics=metrics" in d["groups"]
+    assert "predict_shard=predict-{method}" in d["groups"] and "metrics=metrics" in d["groups"]
+    assert "predict-{method}=8" in d["group-components"]
     env["MBESREG_SLURM_GPU_PARTITION"] = "gpu"
     d = json.loads(_parse_profile(env).stdout)
     assert "train_model:slurm_partition='gpu'" in d["set-resources"]

@@ -77,6 +77,9 @@ def test_dag_dry_run(config, tmp_path):
     assert jobs["build_cube"] == 1
     assert jobs["submaps"] == 1
     assert jobs["metrics"] == n_methods  # one job per method, every level
+    n_external = sum(m.get("adapter") == "external" for m in cfg["methods"].values())
+    assert jobs["gather_predictions"] == n_methods - n_external
+    assert jobs.get("import_predictions", 0) == n_external
     assert jobs["summary"] == 1
     assert jobs["summary_figure"] == 3
     assert jobs["example_pair_figure"] == 1
@@ -198,6 +201,29 @@ def test_forcing_one_method_by_target(tiny_run):
     assert set(shards) == {"fpfh"}
 
 
+def test_slurm_profile_groups_after_the_submaps(tiny_run, tmp_path):
+    # the SLURM profile's job groups over the whole DAG below the submaps checkpoint (every
+    # prediction shard known), the two-stage method's shards reading its coarse method's
+    # gathered predictions: no group may wait on a job that waits on it
+    work = tmp_path / "run"
+    for stage in ("raw", "cube", "submaps"):
+        shutil.copytree(tiny_run / "results" / "tiny-sim" / stage,
+                        work / "results" / "tiny-sim" / stage)  # fmt: skip
+    env = {**os.environ, "MBESREG_SLURM_ACCOUNT": "a", "MBESREG_SLURM_PARTITION": "p"}
+    p = _snakemake("-s", SNAKEFILE, "-d", str(work), "-n", "--workflow-profile",
+                   str(ROOT / "profiles" / "slurm"), "--configfile", str(tiny_run / "tiny.yaml"),
+                   "--config", "benchmark={device: cpu}", env=env)  # fmt: skip
+    out = p.stdout + p.stderr
+    cfg = yaml.safe_load((tiny_run / "tiny.yaml").read_text())
+    two_stage = [m for m, spec in cfg["methods"].items() if spec["adapter"] == "two_stage"]
+    assert two_stage, "tiny.yaml has a two-stage method"
+    run_here = [m for m, spec in cfg["methods"].items() if spec["adapter"] != "external"]
+    for m in run_here:
+        assert f"Group job predict-{m} " in out, m
+    assert "depends on itself" not in out
+    assert _job_counts(p.stdout)["predict_shard"] == N_SHARDS * len(run_here)
+
+
 def test_snakemake_report(tiny_run):
     report = tiny_run / "report.html"
     _snakemake("-s", SNAKEFILE, "-d", str(tiny_run), "--cores", "1", "--configfile",
@@ -231,7 +257,9 @@ def test_external_predictions_join_the_tables(tiny_run, tmp_path):
     conf.write_text(yaml.safe_dump(cfg))
     args = ("-s", SNAKEFILE, "-d", str(work), "--cores", "2", "--configfile", str(conf))
     jobs = _job_counts(_snakemake(*args, "-n").stdout)
-    assert jobs["metrics"] == 1 and "predict_shard" not in jobs and "train_model" not in jobs
+    assert jobs["metrics"] == jobs["import_predictions"] == 1
+    assert "predict_shard" not in jobs and "gather_predictions" not in jobs
+    assert "train_model" not in jobs
     _snakemake(*args)
     res = work / "results" / "tiny-sim"
     pred = pd.read_parquet(res / "predictions" / "mine" / "test" / "overlap~0.6.parquet")
@@ -249,7 +277,7 @@ def test_external_predictions_join_the_tables(tiny_run, tmp_path):
     df.loc[0, "t03"] += 1.0
     df.to_csv(f, index=False)
     jobs = _job_counts(_snakemake(*args, "-n").stdout)
-    assert jobs["metrics"] == 1 and "predict_shard" not in jobs
+    assert jobs["metrics"] == jobs["import_predictions"] == 1 and "predict_shard" not in jobs
 
 
 def test_example_method_package_joins_the_benchmark(tiny_run, tmp_path):

@@ -105,9 +105,10 @@ def _authors_results_join_the_tables(work, cfg, res, man):
     n = summary.loc[("theirs", 1.0), "n_pairs"]
     assert summary.loc[("theirs", 0.6), "recall_all"] == 1.0
     assert summary.loc[("theirs", 1.0), "recall_all"] == pytest.approx((n - 1) / n)
-    log = (work / "logs" / "metrics" / "dotson-release" / "theirs.log").read_text()
+    log = (work / "logs" / "import_predictions" / "dotson-release" / "theirs.log").read_text()
     assert "1 authors' result(s) match no pair" in log
-    # a changed result file reruns that method's metrics only
+    # a changed result file reruns that method's import and metrics only
     np.savez(folder / "extra.npz", results={})
     p = subprocess.run([*args, "-n"], capture_output=True, text=True, check=False)
-    assert "metrics" in p.stdout and "predict_shard" not in p.stdout
+    assert "import_predictions" in p.stdout and "metrics" in p.stdout
+    assert "predict_shard" not in p.stdout

@@ -111,19 +111,22 @@ set-resources:
     mem_mb: 1000
     runtime: 10
 # Job grouping: the many short jobs go to the scheduler in bundles. Every predict_shard job
-# is its own connected component of group "predict" (shards do not depend on each other),
-# and group-components lets one submission hold 8 of them (4 of the per-method metrics
-# jobs). At paper scale that is 236 shards x 15 methods = 3540 prediction jobs in 443
-# submissions, and 15 metrics jobs in 4. A bundle runs its jobs one after another (see
-# `cores` above): 1 CPU, up to 2.5 GB, up to 8 x 60 min for the predictions (at paper
-# scale typically 15-30 min), 4 x 30 min for the metrics. Bundles mix methods, and
-# Snakemake refuses a group whose jobs ask for different strings (partition), so every
-# predict_shard job asks for the CPU partition (gpu: 0 above).
+# is its own connected component of its method's group "predict-<method>" (shards do not
+# depend on each other), and group-components lets one submission hold 8 shards of one
+# method (4 of the per-method metrics jobs). The groups are per method because a two-stage
+# method's shards read its coarse method's gathered predictions: a bundle holding shards
+# of both would wait on a job outside itself (gather_predictions) that waits on the bundle,
+# and Snakemake refuses such a group. At paper scale that is 236 shards x 15 methods = 3540
+# prediction jobs in 450 submissions, and 15 metrics jobs in 4. A bundle runs its jobs one
+# after another (see `cores` above): 1 CPU, up to 2.5 GB, up to 8 x 60 min for the
+# predictions (at paper scale typically 15-30 min), 4 x 30 min for the metrics. Snakemake
+# refuses a group whose jobs ask for different strings (partition), so every predict_shard
+# job asks for the CPU partition (gpu: 0 above).
 groups:
-  predict_shard: predict
+  predict_shard: predict-{method}
   metrics: metrics
 group-components:
-  predict: 8
+  predict-{method}: 8
   metrics: 4
 # Shared filesystem between login and compute nodes (the SLURM default).
 shared-fs-usage: [persistence, input-output, sources, source-cache, software-deployment,

@@ -144,7 +144,8 @@ def _matrices(path: Path, df: pd.DataFrame) -> np.ndarray:
 
 def predictions_sha256(path: str | Path) -> str:
     """sha256 of a predictions file, or of a folder of them (every file below it, by
-    relative path and content, in sorted order): the metrics jobs' rerun trigger."""
+    relative path and content, in sorted order): the ``import_predictions`` jobs' rerun
+    trigger."""
     import hashlib
 
     path = Path(path)

@@ -25,6 +25,8 @@ __all__ = [
     "compute_method_metrics",
     "compute_metrics",
     "example_pair_figure",
+    "gather_method_predictions",
+    "import_method_predictions",
     "import_weights",
     "train_model",
 ]
@@ -90,27 +92,28 @@ def compute_metrics(
     return df
 
 
-def compute_method_metrics(
-    method: str,
-    entries: list[dict],
-    out_path,
-    *,
-    resolution_m: float = 2.0,
-    distance_scale: float = 1.0,
-) -> pd.DataFrame:
-    """Gather the prediction shards and score one method at every (split, level), in one job.
+def gather_method_predictions(entries: list[dict]) -> None:
+    """Gather one method's prediction shards into one predictions file per level.
 
-    ``entries``: dicts with ``split``, ``overlap`` and the ``pairs``, ``clouds``,
-    ``predictions`` and ``metrics`` paths of each level, and optionally its prediction
-    ``shards`` (gathered into ``predictions`` first, in order) or, for an external method,
-    its ``external`` predictions file (checked and converted into ``predictions``; with
-    ``external_format`` ``authors`` a folder of the authors' result files, matched through
-    the submaps ``manifest``: :func:`mbesreg.authors.import_authors_results`). Each
-    level's metrics go to its ``metrics`` path, all of them (with the runtimes joined) to
-    ``out_path``.
+    ``entries``: dicts with the ``pairs`` and ``predictions`` paths of each level and its
+    ``shards`` (in order); each level's rows come out in the order of its pairs file.
     """
     from .predict import gather_predictions
 
+    for e in entries:
+        pair_ids = pd.read_parquet(e["pairs"], columns=["pair_id"])["pair_id"]
+        gather_predictions(e["shards"], e["predictions"], pair_ids)
+
+
+def import_method_predictions(method: str, entries: list[dict]) -> None:
+    """Check and convert an external method's prediction files, one per level.
+
+    ``entries``: dicts with the ``pairs`` and ``predictions`` paths of each level and its
+    ``external`` predictions file; with ``external_format`` ``authors``, a folder of the
+    authors' result files, matched through the submaps ``manifest``
+    (:func:`mbesreg.authors.import_authors_results`); otherwise our predictions format or
+    CSV (:func:`mbesreg.evaluate.import_predictions`).
+    """
     for e in entries:
         if e.get("external_format") == "authors":
             from .authors import import_authors_results
@@ -119,13 +122,27 @@ def compute_method_metrics(
                 e["external"], e["pairs"], e["manifest"], e["predictions"], method=method
             )
             print(f"{method} {e['split']} {e['overlap']}: {report.summary()}", flush=True)
-        elif e.get("external"):
+        else:
             from .evaluate import import_predictions
 
             import_predictions(e["external"], e["pairs"], e["predictions"], method=method)
-        elif e.get("shards"):
-            pair_ids = pd.read_parquet(e["pairs"], columns=["pair_id"])["pair_id"]
-            gather_predictions(e["shards"], e["predictions"], pair_ids)
+
+
+def compute_method_metrics(
+    method: str,
+    entries: list[dict],
+    out_path,
+    *,
+    resolution_m: float = 2.0,
+    distance_scale: float = 1.0,
+) -> pd.DataFrame:
+    """Score one method at every (split, level), in one job.
+
+    ``entries``: dicts with ``split``, ``overlap`` and the ``pairs``, ``clouds``,
+    ``predictions`` and ``metrics`` paths of each level. Each level's metrics go to its
+    ``metrics`` path, all of them (with the runtimes joined) to ``out_path``.
+    """
+    for e in entries:
         compute_metrics(
             e["pairs"],
             e["clouds"],

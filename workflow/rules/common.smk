@@ -51,6 +51,11 @@ IMPORTED = [m for m in LEARNED if config["methods"][m]["weights"]]
 EXTERNAL = external_methods(config)
 
 
+def one_of(names):
+    """A wildcard regex matching exactly these names (none: a regex that never matches)."""
+    return "|".join(re.escape(n) for n in names) or "(?!)"
+
+
 wildcard_constraints:
     survey=re.escape(SURVEY),
     split="train|val|test",
@@ -99,11 +104,6 @@ def raw_inputs(wildcards):
 
 
 # --- pairs and predictions -----------------------------------------------------------------
-def pairs_of(wildcards):
-    base = f"results/{wildcards.survey}/pairs/{wildcards.split}/overlap~{wildcards.overlap}"
-    return {"pairs": f"{base}/pairs.parquet", "clouds": f"{base}/clouds.zarr"}
-
-
 def n_pairs(survey, split, overlap):
     """Pairs of a (split, level), from the submaps checkpoint's manifest."""
     manifest = checkpoints.submaps.get(survey=survey).output.manifest
@@ -252,48 +252,67 @@ def metric_entries(method, survey=None):
     return out
 
 
-def metric_entries_with_shards(wildcards):
-    """Each level's entry with its prediction shards, or for an external method its
-    prediction file (``external``)."""
+def prediction_entries(wildcards):
+    """Each evaluated level's entry with where its predictions come from: the prediction
+    ``shards`` of a method run here, or an external method's ``external`` file (and, for
+    the authors' format, the submaps ``manifest``)."""
     entries = metric_entries(wildcards.method, wildcards.survey)
-    files = (
-        external_prediction_files(config, wildcards.method)
-        if wildcards.method in EXTERNAL
-        else None
-    )
-    fmt = config["methods"][wildcards.method].get("format", "auto")
-    for e in entries:
-        if files is not None:
-            e["shards"] = []
-            e["external"] = files[(e["split"], e["overlap"])]
-            e["external_format"] = fmt
-            if fmt == "authors":
-                e["manifest"] = f"results/{wildcards.survey}/submaps/manifest.parquet"
-        else:
+    if wildcards.method not in EXTERNAL:
+        for e in entries:
             e["shards"] = prediction_shards(wildcards.survey, wildcards.method, e["split"],
                                             e["overlap"])  # fmt: skip
+        return entries
+    files = external_prediction_files(config, wildcards.method)
+    fmt = config["methods"][wildcards.method].get("format", "auto")
+    for e in entries:
+        e["external"] = files[(e["split"], e["overlap"])]
+        e["external_format"] = fmt
+        if fmt == "authors":
+            e["manifest"] = f"results/{wildcards.survey}/submaps/manifest.parquet"
     return entries
 
 
-def metrics_inputs(wildcards):
-    entries = metric_entries_with_shards(wildcards)
+def gather_inputs(wildcards):
+    entries = prediction_entries(wildcards)
     return {
         "pairs": [e["pairs"] for e in entries],
-        "clouds": [e["clouds"] for e in entries],
         "shards": [s for e in entries for s in e["shards"]],
-        "external": [e["external"] for e in entries if e.get("external")],
+    }
+
+
+def gather_entries(wildcards):
+    return canonical(prediction_entries(wildcards))
+
+
+def import_inputs(wildcards):
+    entries = prediction_entries(wildcards)
+    return {
+        "pairs": [e["pairs"] for e in entries],
+        "external": [e["external"] for e in entries],
         "manifest": sorted({e["manifest"] for e in entries if e.get("manifest")}),
     }
 
 
-def metrics_entries(wildcards):
-    """The metrics job's parameters: its entries and, for an external method, the sha256
-    of each prediction file (a changed file reruns the job)."""
-    entries = metric_entries_with_shards(wildcards)
+def import_entries(wildcards):
+    """The import job's parameters: its entries with the sha256 of each prediction file
+    (a changed file reruns the job)."""
+    entries = prediction_entries(wildcards)
     for e in entries:
-        if e.get("external"):
-            e["external_sha256"] = predictions_sha256(e["external"])
+        e["external_sha256"] = predictions_sha256(e["external"])
     return canonical(entries)
+
+
+def metrics_inputs(wildcards):
+    entries = metric_entries(wildcards.method, wildcards.survey)
+    return {
+        "pairs": [e["pairs"] for e in entries],
+        "clouds": [e["clouds"] for e in entries],
+        "predictions": [e["predictions"] for e in entries],
+    }
+
+
+def metrics_entries(wildcards):
+    return canonical(metric_entries(wildcards.method, wildcards.survey))
 
 
 # --- tables and figures ---------------------------------------------------------------------

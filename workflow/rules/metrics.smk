@@ -2,11 +2,6 @@ rule metrics:
     input:
         unpack(metrics_inputs),
     output:
-        predictions=expand(
-            "results/{{survey}}/predictions/{{method}}/{split}/overlap~{overlap}.parquet",
-            split=EVAL_SPLITS,
-            overlap=OVERLAPS,
-        ),
         levels=expand(
             "results/{{survey}}/metrics/{{method}}/{split}/overlap~{overlap}.parquet",
             split=EVAL_SPLITS,

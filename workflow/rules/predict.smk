@@ -19,3 +19,48 @@ rule predict_shard:
         device=config["benchmark"]["device"],
     script:
         "../scripts/predict_shard.py"
+
+
+# A method run here: its shards, gathered into one predictions file per level.
+rule gather_predictions:
+    input:
+        unpack(gather_inputs),
+    output:
+        predictions=expand(
+            "results/{{survey}}/predictions/{{method}}/{split}/overlap~{overlap}.parquet",
+            split=EVAL_SPLITS,
+            overlap=OVERLAPS,
+        ),
+    log:
+        "logs/gather_predictions/{survey}/{method}.log",
+    wildcard_constraints:
+        method=one_of(m for m in METHODS if m not in EXTERNAL),
+    conda:
+        "../../envs/mbesreg.yaml"
+    params:
+        entries=gather_entries,
+    script:
+        "../scripts/gather_predictions.py"
+
+
+# An external method: its prediction files (ours, CSV, or the authors' result files),
+# checked and converted into the same predictions files.
+rule import_predictions:
+    input:
+        unpack(import_inputs),
+    output:
+        predictions=expand(
+            "results/{{survey}}/predictions/{{method}}/{split}/overlap~{overlap}.parquet",
+            split=EVAL_SPLITS,
+            overlap=OVERLAPS,
+        ),
+    log:
+        "logs/import_predictions/{survey}/{method}.log",
+    wildcard_constraints:
+        method=one_of(EXTERNAL),
+    conda:
+        "../../envs/mbesreg.yaml"
+    params:
+        entries=import_entries,
+    script:
+        "../scripts/import_predictions.py"

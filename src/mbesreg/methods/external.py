@@ -7,8 +7,9 @@ one of the formats of :mod:`mbesreg.evaluate` (parquet in our predictions schema
 least ``pair_id`` and ``T_ref_src_pred``, CSV with ``pair_id`` and ``t00`` .. ``t33``, or
 npz with the arrays ``pair_id`` and ``T_ref_src_pred``).
 Each file is checked against its pairs and converted to our predictions file
-(:func:`mbesreg.pipeline.import_predictions`); its sha256 is a parameter of the metrics job,
-so a changed file reruns that method's metrics, tables and figures.
+(:func:`mbesreg.pipeline.import_method_predictions`, the ``import_predictions`` rule); its
+sha256 is a parameter of that job, so a changed file reruns that method's import, metrics,
+tables and figures.
 """
 
 from __future__ import annotations
