@@ -50,7 +50,15 @@ def assert_error(rc: int, err: str, *needles: str) -> None:
 
 
 def test_parser_has_a_subcommand_registry():
-    assert list(COMMANDS) == ["ingest", "info", "zoo", "evaluate", "import-results", "export-pairs"]
+    assert list(COMMANDS) == [
+        "ingest",
+        "info",
+        "zoo",
+        "evaluate",
+        "import-results",
+        "export-pairs",
+        "results-md",
+    ]
     parser = build_parser()
     args = parser.parse_args(["ingest", "--output", "c.zarr", "a.npy", "b.npy"])
     assert args.format == "auto"

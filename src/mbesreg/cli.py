@@ -18,6 +18,7 @@ Examples::
     mbesreg evaluate my_method.parquet --pairs results/dotson-sim/pairs/test/overlap~0.6 --json
     mbesreg import-results fpfh/ --pairs $PAIRS --submaps $SUBMAPS --method fpfh --out fpfh.parquet
     mbesreg export-pairs results/dotson-sim/pairs/test/overlap~0.6 --out export/test-0.6
+    mbesreg results-md --results results/dotson-sim --figures docs/figures --out docs/results.md
 """
 
 from __future__ import annotations
@@ -377,6 +378,39 @@ def _run_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+# -- results-md -----------------------------------------------------------------------------
+
+
+def _add_results_md(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--results", type=Path, required=True, metavar="DIR",
+                   help="the run's folder, results/<survey> (with tables/summary.csv)")  # fmt: skip
+    p.add_argument("--out", type=Path, default=None, metavar="FILE.md",
+                   help="write the page here (atomically); default: print it")  # fmt: skip
+    p.add_argument("--split", default="test", help="the split shown (default: %(default)s)")
+    p.add_argument("--figures", type=Path, default=None, metavar="DIR",
+                   help="folder of the figures to link (default: <results>/figures)")  # fmt: skip
+
+
+def _run_results_md(args: argparse.Namespace) -> int:
+    from .results_md import results_markdown, write_results_markdown
+
+    command = f"mbesreg results-md --results {args.results.as_posix()}"
+    if args.split != "test":
+        command += f" --split {args.split}"
+    if args.figures is not None:
+        command += f" --figures {args.figures.as_posix()}"
+    if args.out is None:
+        text = results_markdown(args.results, split=args.split, figures=args.figures,
+                                command=command)  # fmt: skip
+        print(text, end="")
+        return 0
+    command += f" --out {args.out.as_posix()}"
+    write_results_markdown(args.results, args.out, split=args.split, figures=args.figures,
+                           command=command)  # fmt: skip
+    print(f"{args.out}: results of {args.results} ({args.split} split)")
+    return 0
+
+
 #: Subcommands by name (the order is the order of ``mbesreg --help``).
 COMMANDS: dict[str, Command] = {
     "ingest": Command("read sonar files into a ping cube (zarr)", _add_ingest, _run_ingest),
@@ -389,6 +423,9 @@ COMMANDS: dict[str, Command] = {
     ),
     "import-results": Command("import authors' results", add_import_results, run_import_results),
     "export-pairs": Command("export pairs (npz, authors)", add_export_pairs, run_export_pairs),
+    "results-md": Command(
+        "a Markdown results page from a run's summary table", _add_results_md, _run_results_md
+    ),
 }
 
 

@@ -1,0 +1,280 @@
+"""A results page in Markdown, generated from a run's summary table (``mbesreg results-md``).
+
+:func:`results_markdown` reads ``<results>/tables/summary.csv`` (written by
+:func:`mbesreg.tables.write_summary`) and renders the headline tables of one split: recall
+over all pairs and over the successful pairs, mean RRE and RTE over the recalled pairs and
+the median and mean runtime per pair, each as a row per method and a column per effective
+overlap (50 -> 10 %), then one row per method over all levels, then links to the run's
+figures. Nothing is typed by hand: rerunning the command on the same table gives the same
+bytes.
+
+Two optional parts of the summary are used where present:
+
+* **intervals**: for a column ``c``, the columns ``c_ci_low`` and ``c_ci_high`` make each
+  cell ``value [low, high]`` (the value alone where both bounds are missing);
+* **terrain**: a ``terrain`` key column splits the page into one section per terrain, in
+  the order of the table's rows.
+
+Without them the page has one section and plain values.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import pandas as pd
+
+from ._atomic import atomic_file
+from .tables import read_summary
+
+__all__ = [
+    "FIGURES",
+    "HEADLINE",
+    "Headline",
+    "ResultsPageError",
+    "level_table",
+    "overall_table",
+    "results_markdown",
+    "write_results_markdown",
+]
+
+#: The run's figures linked from the page, in order: (file stem, caption).
+FIGURES: tuple[tuple[str, str], ...] = (
+    ("transformation", "Recall, RRE and RTE against effective overlap"),
+    ("consistency", "Consistency error, predicted overlap and success rate"),
+    ("correspondence", "Feature match recall of the feature-based methods"),
+    ("example_pair", "One pair: each method's prediction and consistency-error map"),
+    ("trajectory", "The survey track"),
+)
+
+_MISSING = "–"
+
+
+class ResultsPageError(ValueError):
+    """The summary table cannot give a results page (names the file and the problem)."""
+
+
+@dataclass(frozen=True)
+class Headline:
+    """One per-level table of the page: a summary column, its title and its cell format."""
+
+    column: str
+    title: str
+    note: str
+    scale: float
+    fmt: str
+
+
+#: The per-level tables of the page, in order.
+HEADLINE: tuple[Headline, ...] = (
+    Headline("recall_all", "Registration recall over all pairs (%)",
+             "RRE < 5 deg and RTE < 10 m; a failed pair counts as a miss.", 100.0, "{:.1f}"),
+    Headline("recall", "Registration recall over the successful pairs (%)",
+             "The authors' number: the pairs where the method returned no transform are "
+             "left out.", 100.0, "{:.1f}"),
+    Headline("rre_deg_mean", "Mean RRE over the recalled pairs (deg)",
+             "– where no pair is recalled.", 1.0, "{:.2f}"),
+    Headline("rte_m_mean", "Mean RTE over the recalled pairs (m)",
+             "– where no pair is recalled.", 1.0, "{:.2f}"),
+    Headline("runtime_s_median", "Median runtime per pair (s)",
+             "The registration call only, over all pairs of the level.", 1.0, "{:.3f}"),
+    Headline("runtime_s_mean", "Mean runtime per pair (s)",
+             "The registration call only, over all pairs of the level.", 1.0, "{:.3f}"),
+)  # fmt: skip
+
+_REQUIRED = ("method", "split", "effective_overlap", "n_pairs", "n_recalled")
+
+
+def _missing(v) -> bool:
+    return v is None or bool(pd.isna(v))
+
+
+def _fmt(v, scale: float, fmt: str) -> str:
+    return _MISSING if _missing(v) else fmt.format(float(v) * scale)
+
+
+def _cell(row: pd.Series, column: str, scale: float, fmt: str) -> str:
+    """``value`` or ``value [low, high]`` where the summary has the column's interval."""
+    text = _fmt(row[column], scale, fmt)
+    lo, hi = f"{column}_ci_low", f"{column}_ci_high"
+    if lo in row.index and hi in row.index and not (_missing(row[lo]) and _missing(row[hi])):
+        text += f" [{_fmt(row[lo], scale, fmt)}, {_fmt(row[hi], scale, fmt)}]"
+    return text
+
+
+def _markdown_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|---|" + "---:|" * (len(header) - 1)]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+def _methods(df: pd.DataFrame) -> list[str]:
+    return list(dict.fromkeys(df["method"]))
+
+
+def level_table(df: pd.DataFrame, column: str, *, scale: float = 1.0, fmt: str = "{:.2f}") -> str:
+    """One summary column as a Markdown table: a row per method (in the table's order), a
+    column per effective overlap (50 % -> 10 %), values times ``scale``, ``–`` where missing;
+    ``value [low, high]`` where ``column_ci_low`` and ``column_ci_high`` exist.
+
+    ``df`` holds the rows of one split (and one terrain): one row per (method, level).
+    """
+    levels = sorted({round(100 * float(e)) for e in df["effective_overlap"]}, reverse=True)
+    cells: dict[tuple[str, int], str] = {}
+    for _, row in df.iterrows():
+        cells[(row["method"], round(100 * float(row["effective_overlap"])))] = _cell(
+            row, column, scale, fmt
+        )
+    rows = [[f"`{m}`", *(cells.get((m, lv), _MISSING) for lv in levels)] for m in _methods(df)]
+    return _markdown_table(["method", *(f"{lv} %" for lv in levels)], rows)
+
+
+def _weighted(values: pd.Series, weights: pd.Series) -> float:
+    ok = weights.gt(0) & values.notna()
+    w = weights[ok].astype(float)
+    return float((values[ok] * w).sum() / w.sum()) if w.sum() > 0 else math.nan
+
+
+def overall_table(df: pd.DataFrame) -> str:
+    """A row per method over all levels of ``df``: pairs, recall over all pairs (%), mean
+    RRE (deg) and RTE (m) over the recalled pairs, mean runtime per pair (s).
+
+    Each is exact from the per-level rows: recall is recalled / all pairs, the means are the
+    level means weighted by their recalled pairs (RRE, RTE) or pairs (runtime).
+    """
+    rows = []
+    for m in _methods(df):
+        g = df[df["method"] == m]
+        n, hit = int(g["n_pairs"].sum()), int(g["n_recalled"].sum())
+        rows.append(
+            [
+                f"`{m}`",
+                str(n),
+                _fmt(hit / n if n else math.nan, 100.0, "{:.1f}"),
+                _fmt(_weighted(g["rre_deg_mean"], g["n_recalled"]), 1.0, "{:.2f}"),
+                _fmt(_weighted(g["rte_m_mean"], g["n_recalled"]), 1.0, "{:.2f}"),
+                _fmt(_weighted(g["runtime_s_mean"], g["n_pairs"]), 1.0, "{:.3f}"),
+            ]
+        )
+    header = ["method", "pairs", "recall, all pairs (%)", "mean RRE (deg)", "mean RTE (m)",
+              "mean runtime (s)"]  # fmt: skip
+    return _markdown_table(header, rows)
+
+
+def _read(summary_path: Path, split: str) -> pd.DataFrame:
+    if not summary_path.is_file():
+        raise ResultsPageError(
+            f"{summary_path}: no summary table here (the run's tables stage writes it: "
+            "snakemake --cores 2 results/<survey>/tables/summary.csv)"
+        )
+    try:
+        df = read_summary(summary_path)
+    except (ValueError, pd.errors.ParserError) as e:
+        raise ResultsPageError(f"{summary_path}: not a summary table ({e})") from e
+    need = [*_REQUIRED, *(h.column for h in HEADLINE), "rre_deg_mean", "rte_m_mean"]
+    lacking = [c for c in dict.fromkeys(need) if c not in df.columns]
+    if lacking:
+        raise ResultsPageError(f"{summary_path}: columns missing: {', '.join(lacking)}")
+    if df.empty:
+        raise ResultsPageError(f"{summary_path}: the table has no rows")
+    rows = df[df["split"] == split]
+    if rows.empty:
+        found = ", ".join(dict.fromkeys(df["split"]))
+        raise ResultsPageError(f"{summary_path}: no rows of split {split!r} (it holds: {found})")
+    return rows.reset_index(drop=True)
+
+
+def _section(df: pd.DataFrame, level: str) -> list[str]:
+    out = []
+    for h in HEADLINE:
+        table = level_table(df, h.column, scale=h.scale, fmt=h.fmt)
+        out += [f"{level} {h.title}", "", h.note, "", table]
+    note = "Recall over all pairs; RRE and RTE over the recalled pairs; runtime over all pairs."
+    return [*out, f"{level} Per method over all levels", "", note, "", overall_table(df)]
+
+
+def _link(target: Path, base: Path) -> str:
+    return Path(os.path.relpath(target, base)).as_posix()
+
+
+def results_markdown(
+    results: str | Path,
+    *,
+    split: str = "test",
+    figures: str | Path | None = None,
+    base: str | Path = ".",
+    command: str | None = None,
+) -> str:
+    """The results page of one run, as Markdown text (ends with a newline).
+
+    Args:
+        results: the run's folder, ``results/<survey>`` (holds ``tables/summary.csv``).
+        split: the split whose rows are shown.
+        figures: the folder of the figures to link (default ``<results>/figures``); each
+            figure of :data:`FIGURES` found there as ``<stem>.png`` is linked, in that order.
+        base: the folder the page will be in; figure links are relative to it.
+        command: the command line recorded in the page's first line (default: none).
+
+    Raises:
+        ResultsPageError: no summary table, a column missing, no row of ``split``.
+    """
+    results = Path(results)
+    summary_path = results / "tables" / "summary.csv"
+    df = _read(summary_path, split)
+    fig_dir = results / "figures" if figures is None else Path(figures)
+    survey = results.resolve().name
+    made = f" by `{command}`" if command else ""
+    intervals = any(c.endswith("_ci_low") for c in df.columns)
+    out = [
+        f"<!-- Generated{made} from {summary_path.as_posix()}; do not edit by hand. -->",
+        "",
+        f"# Results: survey `{survey}`, split `{split}`",
+        "",
+        "The headline tables of one run of the benchmark, from its summary table "
+        f"(`{summary_path.as_posix()}`, which holds every aggregate). The pairs are this "
+        "survey's: where the survey is simulated, the numbers describe the methods on that "
+        "simulated seafloor, not on another one. Levels are the effective overlap (the "
+        "paper's label, half the pair-overlap ratio).",
+        "",
+    ]
+    if intervals:
+        out += [
+            "A value in brackets is the interval the summary table gives for it "
+            "(its `_ci_low` and `_ci_high` columns).",
+            "",
+        ]
+    if "terrain" in df.columns:
+        for terrain in dict.fromkeys(df["terrain"]):
+            out += [f"## Terrain `{terrain}`", ""]
+            out += _section(df[df["terrain"] == terrain].reset_index(drop=True), "###")
+    else:
+        out += _section(df, "##")
+    found = [(stem, cap) for stem, cap in FIGURES if (fig_dir / f"{stem}.png").is_file()]
+    if found:
+        out += ["## Figures", ""]
+        for stem, caption in found:
+            out += [f"![{caption}]({_link(fig_dir / f'{stem}.png', Path(base))})", ""]
+    return "\n".join(out).rstrip("\n") + "\n"
+
+
+def write_results_markdown(
+    results: str | Path,
+    out: str | Path,
+    *,
+    split: str = "test",
+    figures: str | Path | None = None,
+    command: str | None = None,
+) -> str:
+    """Write :func:`results_markdown` to ``out`` (atomically; links relative to its folder).
+
+    Returns the text. Nothing is written when the page cannot be made.
+    """
+    out = Path(out)
+    text = results_markdown(results, split=split, figures=figures, base=out.parent, command=command)
+    with atomic_file(out) as tmp:
+        Path(tmp).write_text(text, encoding="utf-8", newline="\n")
+    return text
