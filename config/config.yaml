@@ -3,7 +3,7 @@
 # `snakemake --cores 2` (or `make benchmark`) runs it end to end in about 10 minutes on
 # 2 cores. Every key is validated against workflow/schemas/config.schema.yaml when the
 # workflow is parsed (unknown or misspelt keys are errors); keys left out take the schema's
-# defaults, which are the protocol's numbers (../shared/docs/protocol.md). config/README.md
+# defaults, which are the protocol's numbers (docs/protocol.md). config/README.md
 # explains each section; config/tiny.yaml is the same pipeline, smaller, for tests and CI.
 
 # --- the survey ----------------------------------------------------------------------------
@@ -133,7 +133,7 @@ methods:
   # authors' single 2000-iteration call, this quick benchmark stops point-to-plane ICP and
   # GICP once 25 iterations move the estimate by less than 1 cm and 0.02 deg
   # (stall_iterations: 25; 3-8x less time in total here, recall unchanged on the measured
-  # pairs: README, Performance; point-to-point ICP stops early on its own and would only
+  # pairs: docs/performance.md; point-to-point ICP stops early on its own and would only
   # get slower). config/paper.yaml and config/paper-classical.yaml run them the authors'
   # way (stall_iterations: 0, the default).
   icp_p2p: {adapter: icp, params: {estimation: point_to_point}}
@@ -210,7 +210,7 @@ methods:
   # stage a method configured above (its params, weights and profile apply); the coarse
   # stage is that method's own predictions, read back (reuse_coarse), so only GICP runs
   # again; the coarse stage's matches are scored for IR/FMR. One per paper learned method,
-  # and FPFH's; the README's "Two-stage registration" compares them with their stages alone.
+  # and FPFH's; docs/decisions/two-stage-coarse-reuse.md compares them with their stages alone.
   fpfh_4dof_gicp: {adapter: two_stage, params: {coarse: fpfh_4dof, fine: gicp_small}}
   fcgf_4dof_gicp: {adapter: two_stage, params: {coarse: fcgf_4dof, fine: gicp_small}}
   dgr_gicp: {adapter: two_stage, params: {coarse: dgr, fine: gicp_small}}
