@@ -1,9 +1,9 @@
 # The paper's test set at the mission's scale (test block of 19,009 pings -> 946 submaps ->
 # 4720 pairs over the five levels) for the baselines and the classical methods only: no
 # training, so the train and val blocks are token-sized (300 pings each). The paper-scale
-# memory measurement of the README ran this config (the test split through `null` and its
+# measurements of docs/performance.md ran this config (the test split through `null` and its
 # metrics in 11 min on 2 cores, plus one 20-pair shard per classical method); the whole
-# config takes hours on 2 cores (README: the paper-scale estimate), minutes on a cluster:
+# config takes hours on 2 cores (docs/performance.md, "Paper scale"), minutes on a cluster:
 #   snakemake --cores 2 --configfile config/paper-classical.yaml
 survey:
   name: dotson-sim-paper-classical

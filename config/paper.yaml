@@ -3,10 +3,10 @@
 # pings in all, 276 more than the code's 188,568, unexplained), every method with the
 # paper's settings and the learned methods at full size (`full` profiles: 8.75 M-parameter
 # FCGF trained 100 epochs, the 236 M-parameter hypercube DGR 20 epochs), which needs a GPU
-# (benchmark.device: auto picks CUDA when present; see README for the CPU costs).
+# (benchmark.device: auto picks CUDA when present; see docs/performance.md for the CPU costs).
 #   snakemake --cores 16 --configfile config/paper.yaml          (or a cluster profile)
 # Simulation alone writes ~188k pings (~66 M NaviEdit rows, gzip) in roughly 20 minutes;
-# the classical methods take hours on 2 cores (README: paper-scale estimates).
+# the classical methods take hours on 2 cores (docs/performance.md: paper scale).
 survey:
   name: dotson-sim-paper
   source: simulator

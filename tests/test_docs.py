@@ -4,6 +4,7 @@ training parameter is documented in config/README.md; the README's commands exis
 from __future__ import annotations
 
 import re
+from pathlib import Path
 
 import pytest
 import yaml
@@ -61,3 +62,64 @@ def test_readme_commands_exist():
     for path in ("config/tiny.yaml", "config/real-r2sonic.yaml", "profiles/slurm"):
         assert path in README
         assert (ROOT / path).exists()
+
+
+# Markdown links and images, [text](target) or [text](target "title").
+_LINK = re.compile(r"!?\[[^\]]*\]\(\s*([^)\s]+)(?:\s+\"[^\"]*\")?\s*\)")
+_CODE = re.compile(r"```.*?```|`[^`\n]*`", re.S)
+
+
+def _documents():
+    docs = sorted((ROOT / "docs").rglob("*.md"))
+    return [ROOT / "README.md", ROOT / "config" / "README.md", *docs]
+
+
+def test_every_relative_link_resolves():
+    docs = _documents()
+    assert len(docs) >= 8, docs  # README, config/README and the docs/ pages
+    broken = []
+    for doc in docs:
+        for target in _LINK.findall(_CODE.sub("", doc.read_text())):
+            if re.match(r"[a-z]+:", target) or target.startswith("#"):
+                continue  # a URL or an anchor in the same page
+            path = (doc.parent / target.split("#", 1)[0]).resolve()
+            if not path.exists():
+                broken.append(f"{doc.relative_to(ROOT)}: {target}")
+    assert not broken, broken
+
+
+_CITED = r"(\d+(?:\.\d+)?(?:(?:, | and |-)\d+(?:\.\d+)?)*)"
+
+
+def _sections(doc: str) -> set[str]:
+    text = (ROOT / "docs" / doc).read_text()
+    return set(re.findall(r"^#{2,3} (\d+(?:\.\d+)?)[. ]", text, re.M))
+
+
+def test_citations_of_the_protocol_and_reference_notes_resolve():
+    """ "protocol section N" cites docs/protocol.md, "reference notes N.M" cites
+    docs/reference-implementation.md: each cited section exists, and nothing cites the
+    documents' old place outside the repository."""
+    protocol = _sections("protocol.md")
+    notes = _sections("reference-implementation.md")
+    assert {"0", "3", "5", "6"} <= protocol and {"1.7", "4", "4.1", "4.6", "6"} <= notes
+    kinds = {".py", ".smk", ".yaml", ".md"}
+    files = [p for d in ("src", "workflow", "config", "tests", "benchmarks", "docs")
+             for p in sorted((ROOT / d).rglob("*")) if p.suffix in kinds]  # fmt: skip
+    missing, outside, n = [], [], 0
+    for path in [*files, ROOT / "README.md", ROOT / "Snakefile"]:
+        text = " ".join(path.read_text().split())  # a citation may wrap
+        if "shared/docs" in text and path != Path(__file__).resolve():
+            outside.append(str(path.relative_to(ROOT)))
+        for kind, known, pattern in (
+            ("protocol", protocol, rf"protocol(?: sections?)? {_CITED}"),
+            ("reference notes", notes, rf"reference notes(?: sections?)? {_CITED}"),
+        ):
+            for group in re.findall(pattern, text):
+                for section in re.split(r", | and |-", group):
+                    n += 1
+                    if section not in known:
+                        missing.append(f"{path.relative_to(ROOT)}: {kind} {section}")
+    assert n >= 40, n  # the code cites them throughout
+    assert not missing, missing
+    assert not outside, outside

@@ -44,7 +44,7 @@ default-resources:
   # MB and minutes for any rule not listed under set-resources
   mem_mb: 1000
   runtime: 30
-# Per rule: memory from the measured peak RSS (README "Peak RSS at paper scale", the
+# Per rule: memory from the measured peak RSS (docs/performance.md, "Memory", the
 # workflow's benchmark: records, results/<survey>/benchmarks/) with >= 40 % headroom;
 # runtime (minutes) from the measured wall times at paper scale, or from the bound the
 # config puts on a job. Threads are the rules' own (1 everywhere, which the benchmark
