@@ -15,27 +15,29 @@ from mbesreg.tables import summary_table_columns
 
 NAN = math.nan
 
-# (method, r, n_pairs, n_success, n_recalled, recall_all, recall, rre, rte, rt median, rt mean)
+FIELDS = ("method", "overlap", "n_pairs", "n_success", "n_recalled", "recall_all", "recall",
+          "rre_deg_mean", "rte_m_mean", "consistency", "ir", "fmr", "runtime_s_median",
+          "runtime_s_mean")  # fmt: skip
 ROWS = [
-    ("gicp", 1.0, 10, 10, 7, 0.7, 0.7, 0.11, 0.17, 0.426, 1.04),
-    ("gicp", 0.2, 6, 5, 3, 0.5, 0.6, 0.21, 0.36, 0.373, 3.648),
-    ("null", 1.0, 10, 0, 0, 0.0, NAN, NAN, NAN, 0.0, 0.0),
-    ("null", 0.2, 6, 0, 0, 0.0, NAN, NAN, NAN, 0.0, 0.0),
+    ("fpfh_4dof", 1.0, 10, 10, 7, 0.7, 0.7, 0.11, 0.17, 1.16, 0.004, 0.0, 0.426, 1.04),
+    ("fpfh_4dof", 0.2, 6, 5, 3, 0.5, 0.6, 0.21, 0.36, 2.12, 0.0005, 0.0, 0.373, 3.648),
+    ("null", 1.0, 10, 10, 0, 0.0, 0.0, NAN, NAN, 2.60, NAN, NAN, 0.0, 0.0),
+    ("null", 0.2, 6, 6, 0, 0.0, 0.0, NAN, NAN, 2.75, NAN, NAN, 0.0, 0.0),
 ]
 
 
 def _summary(rows=ROWS) -> pd.DataFrame:
     """A summary table in the schema of ``summary_table_columns()``; unset columns NaN / 0."""
     records = []
-    for m, r, n, n_ok, n_hit, rec_all, rec, rre, rte, rt_med, rt_mean in rows:
-        rec_row = dict.fromkeys(summary_table_columns(), NAN)
-        rec_row.update(
-            method=m, split="test", overlap=r, effective_overlap=round(0.5 * r, 2),
-            n_pairs=n, n_success=n_ok, n_recalled=n_hit, success_rate=n_ok / n,
-            recall_all=rec_all, recall=rec, rre_deg_mean=rre, rte_m_mean=rte,
-            runtime_s_median=rt_med, runtime_s_mean=rt_mean, n_errors=0, n_timeouts=0,
-        )  # fmt: skip
-        records.append(rec_row)
+    for values in rows:
+        row = {
+            **dict.fromkeys(summary_table_columns(), NAN),
+            **dict(zip(FIELDS, values, strict=True)),
+        }
+        r, n = row["overlap"], row["n_pairs"]
+        row.update(split="test", effective_overlap=round(0.5 * r, 2), n_errors=0, n_timeouts=0,
+                   success_rate=row["n_success"] / n)  # fmt: skip
+        records.append(row)
     return pd.DataFrame(records, columns=summary_table_columns())
 
 
@@ -64,7 +66,7 @@ RRE < 5 deg and RTE < 10 m; a failed pair counts as a miss.
 
 | method | 50 % | 10 % |
 |---|---:|---:|
-| `gicp` | 70.0 | 50.0 |
+| `fpfh_4dof` | 70.0 | 50.0 |
 | `null` | 0.0 | 0.0 |
 
 ## Registration recall over the successful pairs (%)
@@ -73,8 +75,8 @@ The authors' number: the pairs where the method returned no transform are left o
 
 | method | 50 % | 10 % |
 |---|---:|---:|
-| `gicp` | 70.0 | 60.0 |
-| `null` | – | – |
+| `fpfh_4dof` | 70.0 | 60.0 |
+| `null` | 0.0 | 0.0 |
 
 ## Mean RRE over the recalled pairs (deg)
 
@@ -82,7 +84,7 @@ The authors' number: the pairs where the method returned no transform are left o
 
 | method | 50 % | 10 % |
 |---|---:|---:|
-| `gicp` | 0.11 | 0.21 |
+| `fpfh_4dof` | 0.11 | 0.21 |
 | `null` | – | – |
 
 ## Mean RTE over the recalled pairs (m)
@@ -91,8 +93,34 @@ The authors' number: the pairs where the method returned no transform are left o
 
 | method | 50 % | 10 % |
 |---|---:|---:|
-| `gicp` | 0.17 | 0.36 |
+| `fpfh_4dof` | 0.17 | 0.36 |
 | `null` | – | – |
+
+## Consistency error (m)
+
+Mean over the successful pairs; lower is better, and `gt` marks the floor that the jitter \
+and the crop leave.
+
+| method | 50 % | 10 % |
+|---|---:|---:|
+| `fpfh_4dof` | 1.16 | 2.12 |
+| `null` | 2.60 | 2.75 |
+
+## Inlier ratio of the feature matches at 2 m (%)
+
+Mean over all pairs; the feature-based methods.
+
+| method | 50 % | 10 % |
+|---|---:|---:|
+| `fpfh_4dof` | 0.40 | 0.05 |
+
+## Feature match recall (%)
+
+The pairs whose inlier ratio exceeds 5 %; the feature-based methods.
+
+| method | 50 % | 10 % |
+|---|---:|---:|
+| `fpfh_4dof` | 0.0 | 0.0 |
 
 ## Median runtime per pair (s)
 
@@ -100,7 +128,7 @@ The registration call only, over all pairs of the level.
 
 | method | 50 % | 10 % |
 |---|---:|---:|
-| `gicp` | 0.426 | 0.373 |
+| `fpfh_4dof` | 0.426 | 0.373 |
 | `null` | 0.000 | 0.000 |
 
 ## Mean runtime per pair (s)
@@ -109,7 +137,7 @@ The registration call only, over all pairs of the level.
 
 | method | 50 % | 10 % |
 |---|---:|---:|
-| `gicp` | 1.040 | 3.648 |
+| `fpfh_4dof` | 1.040 | 3.648 |
 | `null` | 0.000 | 0.000 |
 
 ## Per method over all levels
@@ -118,7 +146,7 @@ Recall over all pairs; RRE and RTE over the recalled pairs; runtime over all pai
 
 | method | pairs | recall, all pairs (%) | mean RRE (deg) | mean RTE (m) | mean runtime (s) |
 |---|---:|---:|---:|---:|---:|
-| `gicp` | 16 | 62.5 | 0.14 | 0.23 | 2.018 |
+| `fpfh_4dof` | 16 | 62.5 | 0.14 | 0.23 | 2.018 |
 | `null` | 16 | 0.0 | – | – | 0.000 |
 
 ## Figures
@@ -128,7 +156,7 @@ Recall over all pairs; RRE and RTE over the recalled pairs; runtime over all pai
 
 
 def test_page_of_two_methods_at_two_levels(tmp_path):
-    # Over all levels: gicp recalls 7 + 3 of 16 pairs (62.5 %); RRE (0.11 * 7 + 0.21 * 3) / 10
+    # Over all levels: fpfh_4dof recalls 7 + 3 of 16 pairs (62.5 %); RRE (0.11 * 7 + 0.21 * 3) / 10
     # = 0.14 deg, RTE (0.17 * 7 + 0.36 * 3) / 10 = 0.227 m, runtime (1.04 * 10 + 3.648 * 6) / 16
     # = 2.018 s.
     run = _write_run(tmp_path, _summary())
@@ -172,8 +200,8 @@ def test_cli_writes_the_page_and_records_its_command(tmp_path, monkeypatch, caps
 
 def test_intervals_and_terrain_when_the_summary_has_them(tmp_path):
     proc = _summary()
-    bag = _summary([(m, r, n, ok, 0, 0.0, 0.0 if ok else NAN, NAN, NAN, a, b)
-                    for m, r, n, ok, _h, _ra, _rc, _e, _t, a, b in ROWS])  # fmt: skip
+    # the same methods on a terrain where nothing is recalled
+    bag = _summary([(*row[:4], 0, 0.0, 0.0, NAN, NAN, *row[9:]) for row in ROWS])
     df = pd.concat([proc.assign(terrain="procedural"), bag.assign(terrain="bag")])
     # the interval of recall over all pairs (fractions); NaN bounds where there is none
     df["recall_all_ci_low"] = [0.397, 0.188, NAN, NAN, 0.0, 0.0, NAN, NAN]
@@ -192,26 +220,41 @@ def test_intervals_and_terrain_when_the_summary_has_them(tmp_path):
         "RRE < 5 deg and RTE < 10 m; a failed pair counts as a miss.\n\n"
         "| method | 50 % | 10 % |\n"
         "|---|---:|---:|\n"
-        "| `gicp` | 70.0 [39.7, 89.2] | 50.0 [18.8, 81.2] |\n"
+        "| `fpfh_4dof` | 70.0 [39.7, 89.2] | 50.0 [18.8, 81.2] |\n"
         "| `null` | 0.0 | 0.0 |\n"
     ) in procedural
     assert (
         "| method | 50 % | 10 % |\n"
         "|---|---:|---:|\n"
-        "| `gicp` | 0.0 [0.0, 27.8] | 0.0 [0.0, 39.0] |\n"
+        "| `fpfh_4dof` | 0.0 [0.0, 27.8] | 0.0 [0.0, 39.0] |\n"
         "| `null` | 0.0 | 0.0 |\n"
     ) in bag_part
     # columns without intervals stay plain; each terrain's rows only
-    assert "| `gicp` | 0.11 | 0.21 |" in procedural
-    assert "| `gicp` | – | – |" in bag_part and "0.11" not in bag_part
-    assert "| `gicp` | 16 | 0.0 | – | – | 2.018 |" in bag_part
+    assert "| `fpfh_4dof` | 0.11 | 0.21 |" in procedural
+    assert "| `fpfh_4dof` | – | – |" in bag_part and "0.11" not in bag_part
+    assert "| `fpfh_4dof` | 16 | 0.0 | – | – | 2.018 |" in bag_part
 
 
 def test_level_table_without_intervals_is_plain():
     df = _summary()
-    assert level_table(df, "rte_m_mean") == (
-        "| method | 50 % | 10 % |\n|---|---:|---:|\n| `gicp` | 0.17 | 0.36 |\n| `null` | – | – |\n"
-    )
+    assert level_table(df, "rte_m_mean").splitlines() == [
+        "| method | 50 % | 10 % |",
+        "|---|---:|---:|",
+        "| `fpfh_4dof` | 0.17 | 0.36 |",
+        "| `null` | – | – |",
+    ]
+    # IR and FMR list only the methods that have them, and vanish without any
+    assert level_table(df, "ir", only_with_values=True).count("\n| `") == 1
+    no_features = df[df["method"] == "null"]
+    assert level_table(no_features, "ir", only_with_values=True) == ""
+
+
+def test_a_run_without_feature_methods_has_no_feature_tables(tmp_path):
+    run = _write_run(tmp_path, _summary([r for r in ROWS if r[0] == "null"]), figures=())
+    text = results_markdown(run)
+    assert "## Consistency error (m)" in text
+    assert "Inlier ratio" not in text and "Feature match recall" not in text
+    assert "## Figures" not in text  # no figure found, no figure section
 
 
 def test_a_missing_summary_is_a_clear_error_and_writes_nothing(tmp_path, capsys):

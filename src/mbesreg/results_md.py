@@ -2,8 +2,9 @@
 
 :func:`results_markdown` reads ``<results>/tables/summary.csv`` (written by
 :func:`mbesreg.tables.write_summary`) and renders the headline tables of one split: recall
-over all pairs and over the successful pairs, mean RRE and RTE over the recalled pairs and
-the median and mean runtime per pair, each as a row per method and a column per effective
+over all pairs and over the successful pairs, mean RRE and RTE over the recalled pairs, the
+consistency error, the feature methods' inlier ratio and feature match recall, and the
+median and mean runtime per pair, each as a row per method and a column per effective
 overlap (50 -> 10 %), then one row per method over all levels, then links to the run's
 figures. Nothing is typed by hand: rerunning the command on the same table gives the same
 bytes.
@@ -67,6 +68,8 @@ class Headline:
     note: str
     scale: float
     fmt: str
+    #: Show only the methods with a value (IR, FMR: the feature-based methods).
+    only_with_values: bool = False
 
 
 #: The per-level tables of the page, in order.
@@ -80,6 +83,14 @@ HEADLINE: tuple[Headline, ...] = (
              "– where no pair is recalled.", 1.0, "{:.2f}"),
     Headline("rte_m_mean", "Mean RTE over the recalled pairs (m)",
              "– where no pair is recalled.", 1.0, "{:.2f}"),
+    Headline("consistency", "Consistency error (m)",
+             "Mean over the successful pairs; lower is better, and `gt` marks the floor that "
+             "the jitter and the crop leave.", 1.0, "{:.2f}"),
+    Headline("ir", "Inlier ratio of the feature matches at 2 m (%)",
+             "Mean over all pairs; the feature-based methods.", 100.0, "{:.2f}", True),
+    Headline("fmr", "Feature match recall (%)",
+             "The pairs whose inlier ratio exceeds 5 %; the feature-based methods.",
+             100.0, "{:.1f}", True),
     Headline("runtime_s_median", "Median runtime per pair (s)",
              "The registration call only, over all pairs of the level.", 1.0, "{:.3f}"),
     Headline("runtime_s_mean", "Mean runtime per pair (s)",
@@ -116,12 +127,21 @@ def _methods(df: pd.DataFrame) -> list[str]:
     return list(dict.fromkeys(df["method"]))
 
 
-def level_table(df: pd.DataFrame, column: str, *, scale: float = 1.0, fmt: str = "{:.2f}") -> str:
+def level_table(
+    df: pd.DataFrame,
+    column: str,
+    *,
+    scale: float = 1.0,
+    fmt: str = "{:.2f}",
+    only_with_values: bool = False,
+) -> str:
     """One summary column as a Markdown table: a row per method (in the table's order), a
     column per effective overlap (50 % -> 10 %), values times ``scale``, ``–`` where missing;
     ``value [low, high]`` where ``column_ci_low`` and ``column_ci_high`` exist.
 
     ``df`` holds the rows of one split (and one terrain): one row per (method, level).
+    ``only_with_values`` leaves out the methods without any value; the result is then ``""``
+    when no method has one.
     """
     levels = sorted({round(100 * float(e)) for e in df["effective_overlap"]}, reverse=True)
     cells: dict[tuple[str, int], str] = {}
@@ -130,6 +150,10 @@ def level_table(df: pd.DataFrame, column: str, *, scale: float = 1.0, fmt: str =
             row, column, scale, fmt
         )
     rows = [[f"`{m}`", *(cells.get((m, lv), _MISSING) for lv in levels)] for m in _methods(df)]
+    if only_with_values:
+        rows = [r for r in rows if any(c != _MISSING for c in r[1:])]
+        if not rows:
+            return ""
     return _markdown_table(["method", *(f"{lv} %" for lv in levels)], rows)
 
 
@@ -175,7 +199,7 @@ def _read(summary_path: Path, split: str) -> pd.DataFrame:
         df = read_summary(summary_path)
     except (ValueError, pd.errors.ParserError) as e:
         raise ResultsPageError(f"{summary_path}: not a summary table ({e})") from e
-    need = [*_REQUIRED, *(h.column for h in HEADLINE), "rre_deg_mean", "rte_m_mean"]
+    need = [*_REQUIRED, *(h.column for h in HEADLINE)]
     lacking = [c for c in dict.fromkeys(need) if c not in df.columns]
     if lacking:
         raise ResultsPageError(f"{summary_path}: columns missing: {', '.join(lacking)}")
@@ -191,8 +215,11 @@ def _read(summary_path: Path, split: str) -> pd.DataFrame:
 def _section(df: pd.DataFrame, level: str) -> list[str]:
     out = []
     for h in HEADLINE:
-        table = level_table(df, h.column, scale=h.scale, fmt=h.fmt)
-        out += [f"{level} {h.title}", "", h.note, "", table]
+        table = level_table(
+            df, h.column, scale=h.scale, fmt=h.fmt, only_with_values=h.only_with_values
+        )
+        if table:
+            out += [f"{level} {h.title}", "", h.note, "", table]
     note = "Recall over all pairs; RRE and RTE over the recalled pairs; runtime over all pairs."
     return [*out, f"{level} Per method over all levels", "", note, "", overall_table(df)]
 
