@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from mbesreg.authors import AUTHORS_FLIP
+from mbesreg.cube import open_cube
 from mbesreg.geometry import invert_transform, make_transform, rot_z
 from mbesreg.io.dotson import PATCH_FOLDER
 
@@ -92,3 +93,22 @@ def save_results(path, results, config=None):
     np.savez(path, results=results, config=config or {"method": "fpfh"}, allow_pickle=True)
     with zipfile.ZipFile(path, mode="a") as zf, zf.open("allow_pickle.npy", "w") as f:
         np.lib.format.write_array(f, np.asanyarray(True), allow_pickle=True)
+
+
+def write_dotson_release(cube_path, root) -> int:
+    """A DotsonEast-like release of a cube's test split under ``root``: 100-ping patches every
+    20 pings, valid beams only, float32 absolute UTM with depth down, the authors' npz keys.
+    Returns the number of patches."""
+    cube = open_cube(cube_path)
+    a, b = cube.split_ranges()["test"]
+    xyz = cube.xyz[a:b]
+    d = root / "test" / PATCH_FOLDER
+    d.mkdir(parents=True)
+    for i, p0 in enumerate(range(0, xyz.shape[0] - 100 + 1, 20)):
+        block = xyz[p0 : p0 + 100].reshape(-1, 3)
+        block = block[np.all(np.isfinite(block), axis=1)].copy()
+        block[:, 2] *= -1.0  # the release stores depth positive down
+        np.savez(d / f"{i}.npz", submap=block.astype(np.float32), idx=i, ping_id_start=p0,
+                 ping_id_end=p0 + 100, beam_id_start=0, beam_id_end=400, start_filename=77,
+                 start_id_in_file=p0, end_filename=77, end_id_in_file=p0 + 100)  # fmt: skip
+    return i + 1

@@ -14,31 +14,13 @@ import numpy as np
 import pandas as pd
 import pytest
 import yaml
-from support import ROOT, authors_pair, save_results
+from support import ROOT, authors_pair, save_results, write_dotson_release
 
-from mbesreg.cube import open_cube
-from mbesreg.io.dotson import PATCH_FOLDER
 from mbesreg.tables import read_summary
 
 
-def _write_release(cube_path, root):
-    cube = open_cube(cube_path)
-    a, b = cube.split_ranges()["test"]
-    xyz = cube.xyz[a:b]
-    d = root / "test" / PATCH_FOLDER
-    d.mkdir(parents=True)
-    for i, p0 in enumerate(range(0, xyz.shape[0] - 100 + 1, 20)):
-        block = xyz[p0 : p0 + 100].reshape(-1, 3)
-        block = block[np.all(np.isfinite(block), axis=1)].copy()
-        block[:, 2] *= -1.0  # the release stores depth positive down
-        np.savez(d / f"{i}.npz", submap=block.astype(np.float32), idx=i, ping_id_start=p0,
-                 ping_id_end=p0 + 100, beam_id_start=0, beam_id_end=400, start_filename=77,
-                 start_id_in_file=p0, end_filename=77, end_id_in_file=p0 + 100)  # fmt: skip
-    return i + 1
-
-
 def test_dotson_release_through_the_workflow(small_survey, tmp_path):
-    n_patches = _write_release(small_survey.cube, tmp_path / "release")
+    n_patches = write_dotson_release(small_survey.cube, tmp_path / "release")
     cfg = {
         "survey": {"name": "dotson-release", "source": "dotson",
                    "dotson_root": str(tmp_path / "release")},

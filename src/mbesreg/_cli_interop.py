@@ -34,7 +34,8 @@ def add_import_results(p: argparse.ArgumentParser) -> None:
         "Their pairs are matched to ours by (split, source patch, reference patch); their "
         "transform_pred is re-expressed on our pair so that it places the raw source where "
         "theirs does: the rotation error equals theirs, the translation error does not. "
-        "Result files are unpickled: import only files you trust."
+        "Result files are pickles: only numpy arrays and plain values load; a file naming "
+        "any other global is refused (exit 2) before it runs."
     )
 
 

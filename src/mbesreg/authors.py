@@ -7,8 +7,9 @@ the end, ``np.savez(path, results=..., config=..., allow_pickle=True)``: ``resul
 ``idx``, ``src_idx`` / ``ref_idx`` (the FULL path of the patch file, in a 1-element list),
 ``points_src``, ``points_ref``, ``transform_gt`` (float32 3 x 4), ``transform_gt_rot``,
 ``transform_gt_trans``, ``transform_pred`` (4 x 4), ``success`` and optional ``feat_*``.
-Only ``results`` is unpickled (``config`` may need the ``easydict`` package); unpickling
-runs code from the file, so import only result files you trust.
+Only ``results`` is unpickled (``config``, a pickled EasyDict, is not read), by
+:func:`mbesreg.safe_pickle.load_npz_entry`: numpy arrays, scalars and plain values load,
+any other global is refused (``<file>: refused to load global 'posix.system'``).
 
 Frames. The authors' pair frame is (E, N, depth down) about the joint raw centroid of both
 patches; ours for ``survey.source: dotson`` is (E, N, elevation up = -depth) about the
@@ -50,6 +51,7 @@ import pandas as pd
 
 from .cube import SPLIT_NAMES
 from .evaluate import ROTATION_TOLERANCE
+from .safe_pickle import RefusedGlobalError, load_npz_entry
 
 __all__ = [
     "AUTHORS_FLIP",
@@ -154,7 +156,7 @@ def _load_results(path: Path) -> tuple[dict, str]:
         raise AuthorsResultsError(f"{path}: cannot read ({e.strerror or e})") from e
     digest = hashlib.sha256(blob).hexdigest()
     try:
-        z = np.load(io.BytesIO(blob), allow_pickle=True)
+        z = np.load(io.BytesIO(blob), allow_pickle=False)  # pickles: load_npz_entry
     except (zipfile.BadZipFile, zlib.error, pickle.UnpicklingError, ValueError, OSError,
             EOFError) as e:  # fmt: skip
         raise AuthorsResultsError(f"{path}: not a readable .npz file ({e})") from e
@@ -168,8 +170,10 @@ def _load_results(path: Path) -> tuple[dict, str]:
                 "not an authors' pairs_*_res.npz file"
             )
         try:
-            arr = z["results"]  # only this entry is unpickled (config may need easydict)
-        except (ImportError, pickle.UnpicklingError, AttributeError, TypeError) as e:
+            arr = load_npz_entry(z, "results", origin=path)  # only this entry is unpickled
+        except RefusedGlobalError as e:
+            raise AuthorsResultsError(str(e)) from e
+        except (pickle.UnpicklingError, AttributeError, TypeError) as e:
             raise AuthorsResultsError(f"{path}: cannot unpickle 'results' ({e})") from e
         except (zipfile.BadZipFile, zlib.error, ValueError, OSError, EOFError) as e:
             raise AuthorsResultsError(f"{path}: 'results' cannot be read ({e})") from e

@@ -9,22 +9,20 @@ Our format (``torch.save`` of a dict, written to a temporary name then renamed):
      "rng_state": {...}, "voxel_size_m": float | None,   # the training voxel size
      ...extra}
 
-It holds only tensors and plain Python values, so it loads with ``weights_only=True``.
-MinkowskiEngine FCGF/DGR checkpoints (``state_dict`` [+ ``state_dict_inlier``] and a pickled
-EasyDict ``config``) need full unpickling: :func:`load_model` falls back to it, mapping
-``easydict.EasyDict`` onto a plain dict subclass so that easydict need not be installed,
-then converts the weights with :mod:`mbesreg.learned.convert`. The Predator fork's
-``state_dict`` (KPFCNN key names) goes through :mod:`mbesreg.learned.predator.convert`,
-an upstream BathyNN ``.pt`` (``model_state_dict``) through
-:mod:`mbesreg.learned.bathynn.convert`. Unpickling runs code from the file: pass
-``sha256=`` for user-supplied weights (checked before anything is loaded).
+It holds only tensors and plain Python values. MinkowskiEngine FCGF/DGR checkpoints
+(``state_dict`` [+ ``state_dict_inlier``] and a pickled EasyDict ``config``) are converted
+by :mod:`mbesreg.learned.convert`, the Predator fork's ``state_dict`` (KPFCNN key names) by
+:mod:`mbesreg.learned.predator.convert`, an upstream BathyNN ``.pt``
+(``model_state_dict``) by :mod:`mbesreg.learned.bathynn.convert`. Every file is unpickled
+by :func:`mbesreg.safe_pickle.torch_load`: tensors, plain values, ``argparse.Namespace``
+and EasyDict (as a dict subclass, so easydict need not be installed) load, any other
+global is refused (:class:`~mbesreg.safe_pickle.RefusedGlobalError`, naming the file and
+the global) before it is called. ``sha256=`` pins a file (checked before it is read).
 """
 
 from __future__ import annotations
 
 import os
-import pickle
-import types
 import uuid
 from pathlib import Path
 
@@ -32,6 +30,7 @@ import torch
 from torch import nn
 
 from .._atomic import sha256_file
+from ..safe_pickle import torch_load
 
 __all__ = [
     "CHECKPOINT_FORMAT",
@@ -96,38 +95,12 @@ def save_checkpoint(
     return path
 
 
-class _AttrDict(dict):
-    """Stand-in for ``easydict.EasyDict`` when unpickling MinkowskiEngine checkpoints."""
-
-    def __getattr__(self, name):
-        try:
-            return self[name]
-        except KeyError as e:
-            raise AttributeError(name) from e
-
-    def __setattr__(self, name, value):
-        self[name] = value
-
-    def __setstate__(self, state):
-        if isinstance(state, dict):
-            self.update(state)
-
-
-class _Unpickler(pickle.Unpickler):
-    def find_class(self, module, name):
-        if module.startswith("easydict") and name == "EasyDict":
-            return _AttrDict
-        return super().find_class(module, name)
-
-
-_pickle_module = types.ModuleType("mbesreg_me_pickle")
-_pickle_module.Unpickler = _Unpickler
-_pickle_module.load = lambda f, **kw: _Unpickler(f, **kw).load()
-_pickle_module.__dict__.update({"UnpicklingError": pickle.UnpicklingError})
-
-
 def load_checkpoint(path: str | Path, *, sha256: str | None = None) -> dict:
-    """Load a checkpoint dict on the CPU (ours or MinkowskiEngine's), checking ``sha256``."""
+    """Load a checkpoint dict on the CPU (ours or MinkowskiEngine's), checking ``sha256``.
+
+    Raises :class:`~mbesreg.safe_pickle.RefusedGlobalError` (a ``ValueError``) when the
+    pickle names a global outside :data:`mbesreg.safe_pickle.ALLOWED_GLOBALS`.
+    """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"weights file not found: {path}")
@@ -137,11 +110,7 @@ def load_checkpoint(path: str | Path, *, sha256: str | None = None) -> dict:
             raise ChecksumError(
                 f"sha256 mismatch for weights file {path}: expected {sha256}, got {actual}"
             )
-    try:
-        obj = torch.load(path, map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError:
-        # MinkowskiEngine checkpoints pickle their EasyDict/Namespace configs.
-        obj = torch.load(path, map_location="cpu", weights_only=False, pickle_module=_pickle_module)
+    obj = torch_load(path)  # only tensors and plain values; any other global is refused
     if not isinstance(obj, dict):
         raise ValueError(f"{path}: not a checkpoint dict (got {type(obj).__name__})")
     return obj
