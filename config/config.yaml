@@ -1,7 +1,7 @@
 # mbesreg default benchmark: the built-in simulated survey, every method, every metric.
 #
 # `snakemake --cores 2` (or `make benchmark`) runs it end to end in about 10 minutes on
-# 2 cores. Every key is validated against workflow/schemas/config.schema.yaml when the
+# 2 cores. Every key is validated against src/mbesreg/config.schema.yaml when the
 # workflow is parsed (unknown or misspelt keys are errors); keys left out take the schema's
 # defaults, which are the protocol's numbers (../shared/docs/protocol.md). config/README.md
 # explains each section; config/tiny.yaml is the same pipeline, smaller, for tests and CI.

@@ -8,7 +8,7 @@
 # The survey is the default one's simulator with a larger train block (more terrain to learn
 # from; simulation is cheap); models are trained on its train split only (pairs drawn afresh
 # every epoch from the submaps, training.augment: fresh) and selected on its val split.
-# Every key is validated against workflow/schemas/config.schema.yaml; config/README.md
+# Every key is validated against src/mbesreg/config.schema.yaml; config/README.md
 # explains each section.
 
 # --- the survey ----------------------------------------------------------------------------

@@ -48,6 +48,19 @@ def real_file(name: str) -> Path:
     return path
 
 
+def write_npy_pings(folder: Path) -> list[Path]:
+    """Two authors'-style arrays: 6 + 4 pings x 8 beams, depth down, zeros for no sounding."""
+    files = []
+    for k, n in enumerate((6, 4)):
+        a = np.zeros((n, 8, 3))
+        a[:, :6, 0] = 445_000.0 + 10 * k + np.arange(6)
+        a[:, :6, 1] = 1_770_000.0 + np.arange(n)[:, None]
+        a[:, :6, 2] = 600.0 + k
+        files.append(folder / f"EM2040-{85 + k:04d}-L{k}.npy")
+        np.save(files[-1], a)
+    return files
+
+
 # --- the authors' result files (mbesreg.authors) ---------------------------------------------
 #: Where the authors' dataset sat on their machine (their result files hold full paths).
 AUTHORS_ROOT = "/data/nbp22-mission2-dotson-east"

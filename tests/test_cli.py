@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from support import real_file
+from support import real_file, write_npy_pings
 
 from mbesreg.cli import COMMANDS, build_parser, main
 from mbesreg.cube import SPLIT_NAMES, open_cube
@@ -22,15 +22,7 @@ GSF = "EX1604_EM302_0029_20160323_185603.gsf"
 @pytest.fixture
 def npy_files(tmp_path):
     """Two authors'-style arrays: 6 + 4 pings x 8 beams, depth down, zeros for no sounding."""
-    files = []
-    for k, n in enumerate((6, 4)):
-        a = np.zeros((n, 8, 3))
-        a[:, :6, 0] = 445_000.0 + 10 * k + np.arange(6)
-        a[:, :6, 1] = 1_770_000.0 + np.arange(n)[:, None]
-        a[:, :6, 2] = 600.0 + k
-        files.append(tmp_path / f"EM2040-{85 + k:04d}-L{k}.npy")
-        np.save(files[-1], a)
-    return files
+    return write_npy_pings(tmp_path)
 
 
 def run(capsys, *argv) -> tuple[int, str, str]:

@@ -28,7 +28,7 @@ def _schema_keys(props: dict, defs: dict, prefix: str = "") -> list[str]:
 
 
 def test_every_config_key_is_documented():
-    schema = yaml.safe_load((ROOT / "workflow" / "schemas" / "config.schema.yaml").read_text())
+    schema = yaml.safe_load((ROOT / "src" / "mbesreg" / "config.schema.yaml").read_text())
     missing = [k for k in _schema_keys(schema["properties"], schema["$defs"])
                if k.rsplit(".", 1)[-1] not in CONFIG_README]  # fmt: skip
     assert not missing, missing

@@ -1,11 +1,11 @@
 """Loading and checking the benchmark configuration.
 
-The JSON schema ``workflow/schemas/config.schema.yaml`` defines every key, its type, range
-and default (``additionalProperties: false`` everywhere, so a misspelt key fails). The
-workflow validates with Snakemake's ``validate`` (which fills the defaults); this module
-adds what a schema cannot say: method parameters against each adapter's ``DEFAULTS``,
-cross references between keys, and the sizes the pipeline needs. Every error names the
-key and the problem.
+The JSON schema :data:`SCHEMA_PATH` (``config.schema.yaml``, shipped in the package) defines
+every key, its type, range and default (``additionalProperties: false`` everywhere, so a
+misspelt key fails). The workflow validates with Snakemake's ``validate`` against the same
+file (which fills the defaults); this module adds what a schema cannot say: method
+parameters against each adapter's ``DEFAULTS``, cross references between keys, and the
+sizes the pipeline needs. Every error names the key and the problem.
 """
 
 from __future__ import annotations
@@ -34,7 +34,8 @@ __all__ = [
     "validate_schema",
 ]
 
-SCHEMA_PATH = Path(__file__).resolve().parents[2] / "workflow" / "schemas" / "config.schema.yaml"
+#: The config's JSON schema (package data: also there in a non-editable install).
+SCHEMA_PATH = Path(__file__).resolve().with_name("config.schema.yaml")
 
 
 class ConfigError(ValueError):
@@ -42,7 +43,7 @@ class ConfigError(ValueError):
 
 
 def _schema() -> dict:
-    if not SCHEMA_PATH.is_file():  # pragma: no cover - installed without the workflow
+    if not SCHEMA_PATH.is_file():  # pragma: no cover - a broken install
         raise FileNotFoundError(f"{SCHEMA_PATH}: the config schema is missing")
     return yaml.safe_load(SCHEMA_PATH.read_text())
 

@@ -14,6 +14,7 @@ from snakemake.utils import validate
 sys.path.insert(0, str(Path(workflow.basedir) / "src"))
 
 from mbesreg.config import (
+    SCHEMA_PATH,
     check_config,
     external_methods,
     external_prediction_files,
@@ -28,7 +29,7 @@ from mbesreg.methods import adapter_source_hash
 from mbesreg.pairs import index_step
 from mbesreg.predict import shard_blocks
 
-validate(config, schema="../schemas/config.schema.yaml")
+validate(config, schema=str(SCHEMA_PATH))  # src/mbesreg/config.schema.yaml
 # weights given relative to the repository (the model zoo, models/) also work from another
 # working directory (snakemake -d)
 for _spec in config["methods"].values():

@@ -553,26 +553,32 @@ def train(
     return summary
 
 
+def _checkout_root() -> Path | None:
+    """The repository folder when this package runs from a checkout (``<root>/src/mbesreg``
+    beside ``<root>/pyproject.toml``), else ``None`` (an installed package)."""
+    package = Path(__file__).resolve().parents[1]
+    root = package.parents[1]
+    if package.parent.name != "src" or not (root / "pyproject.toml").is_file():
+        return None
+    return root
+
+
 def source_commit() -> dict:
-    """The git commit of the mbesreg checkout (``commit``, ``dirty``), or nulls outside one."""
+    """The git commit of the mbesreg checkout (``commit``, ``dirty``), or nulls where the
+    package does not run from one (installed) or git cannot tell."""
     import subprocess
 
-    root = Path(__file__).resolve().parents[3]
+    root = _checkout_root()
+
+    def git(*args: str) -> str:
+        return subprocess.run(["git", "-C", str(root), *args], capture_output=True, text=True,
+                              check=True, timeout=10).stdout  # fmt: skip
+
+    if root is None:
+        return {"commit": None, "dirty": None}
     try:
-        head = subprocess.run(
-            ["git", "-C", str(root), "rev-parse", "HEAD"],
-            capture_output=True,
-            text=True,
-            check=True,
-            timeout=10,
-        ).stdout.strip()
-        status = subprocess.run(
-            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
-            capture_output=True,
-            text=True,
-            check=True,
-            timeout=10,
-        ).stdout
+        head = git("rev-parse", "HEAD").strip()
+        status = git("status", "--porcelain", "--untracked-files=no")
     except (OSError, subprocess.SubprocessError):
         return {"commit": None, "dirty": None}
     return {"commit": head, "dirty": bool(status.strip())}
