@@ -261,11 +261,13 @@ def find_survey(run: Path) -> str:
 
 
 def compare_checkpoints(a: Path, b: Path) -> list[str]:
-    """Differences between two checkpoints, tensors exactly, timings left out."""
+    """Differences between two checkpoints, tensors exactly, timings left out (loaded with
+    mbesreg's restricted unpickler, as every checkpoint is)."""
     import torch
 
-    ca = torch.load(a, map_location="cpu", weights_only=False)
-    cb = torch.load(b, map_location="cpu", weights_only=False)
+    from mbesreg.safe_pickle import torch_load
+
+    ca, cb = torch_load(a), torch_load(b)
     out = []
 
     def walk(x, y, path):
