@@ -1,6 +1,7 @@
 # mbesreg: set-up, tests and the benchmark in three commands.
 #   make install    create $(VENV), system packages, the project (editable, with dev extras)
 #   make test       install if needed, then the whole test suite
+#   make test-install  `pip install .` (not editable) into a fresh venv, then the CLI from it
 #   make benchmark  install if needed, then the default benchmark (snakemake --cores 2)
 #   make bench      install if needed, then the performance benchmarks under benchmarks/
 #   make models     install if needed, then retrain the model zoo (models/) from scratch
@@ -13,7 +14,7 @@ SYSTEM_PACKAGES := libusb-1.0-0 libgl1 libgomp1
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.mbesreg-installed
 
-.PHONY: install system-packages test test-slurm benchmark bench models lint format clean
+.PHONY: install system-packages test test-install test-slurm benchmark bench models lint format clean
 
 install: $(STAMP)
 
@@ -46,6 +47,21 @@ system-packages:
 
 test: install
 	$(BIN)/python -m pytest
+
+# The package as a user without a checkout gets it: `pip install .` into a fresh venv
+# ($(WHEEL_VENV), removed first), then, from another folder, `mbesreg --help` and the config
+# schema read from the installed package (not from this checkout).
+WHEEL_VENV ?= $(or $(TMPDIR),/tmp)/mbesreg-install-check
+test-install: system-packages
+	rm -rf $(WHEEL_VENV)
+	$(PYTHON) -m venv $(WHEEL_VENV)
+	$(WHEEL_VENV)/bin/python -m pip install --quiet --upgrade pip
+	$(WHEEL_VENV)/bin/python -m pip install --quiet torch==2.13.0
+	$(WHEEL_VENV)/bin/python -m pip install --quiet $(CURDIR)
+	cd $(WHEEL_VENV) && bin/mbesreg --help >/dev/null && bin/python -c "import mbesreg, mbesreg.config as c; \
+	  assert '/site-packages/' in mbesreg.__file__, mbesreg.__file__; \
+	  c.load_config('$(CURDIR)/config/tiny.yaml'); print('test-install: ok,', mbesreg.__file__)"
+	rm -rf $(WHEEL_VENV)
 
 # The SLURM profile against a real scheduler (as root): a single-node cluster on this machine
 # (tools/local-slurm/start; apt-gets munge, slurm-wlm, slurmdbd, mariadb-server where missing),
