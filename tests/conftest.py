@@ -1,7 +1,8 @@
-"""Shared fixtures: one small simulated survey, built once per test session.
+"""Shared fixtures: two small simulated surveys, each built once per test session.
 
-The survey (a 260-ping test block) goes through the same stage functions the workflow
-calls: simulator -> NaviEdit XYZ files -> cube -> submaps -> pairs of every level.
+``small_survey`` (a 260-ping test block) and ``terrain_survey`` (a test split of four
+blocks over four seafloors) go through the same stage functions the workflow calls:
+simulator -> NaviEdit XYZ files -> cube -> submaps -> pairs.
 """
 
 from __future__ import annotations
@@ -9,7 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from support import LEVELS, SMALL_SURVEY
+from support import LEVELS, SMALL_SURVEY, TERRAIN_LEVELS, TERRAIN_SURVEY
 
 from mbesreg.cube import write_cube
 from mbesreg.io import get_reader
@@ -33,9 +34,9 @@ class Survey:
         return d / "pairs.parquet", d / "clouds.zarr"
 
 
-def build_small_survey(root: Path) -> Survey:
+def build_small_survey(root: Path, simulator=None, levels=LEVELS) -> Survey:
     s = Survey(root)
-    simulate_survey(SMALL_SURVEY, s.raw, progress=False)
+    simulate_survey(simulator or SMALL_SURVEY, s.raw, progress=False)
     sf = resolve_files({"source": "simulator"}, s.raw)
     write_cube(
         s.cube,
@@ -43,12 +44,13 @@ def build_small_survey(root: Path) -> Survey:
         get_reader("xyz", n_beams=sf.n_beams, epsg=sf.epsg, sonar=sf.sonar),
         survey="small",
         split_of_file=lambda f: sf.split_of[str(f)],
+        tags_of_file=lambda f: sf.tags_of[str(f)],
         progress=False,
     )
     build_submaps(
         s.cube, s.submaps / "manifest.parquet", s.submaps / "submaps.zarr", progress=False
     )
-    for r in LEVELS:
+    for r in levels:
         build_pairs(s.submaps, "test", r, *s.pairs("test", r), PairConfig(), progress=False)
     return s
 
@@ -68,3 +70,9 @@ def one_torch_thread():
 @pytest.fixture(scope="session")
 def small_survey(tmp_path_factory) -> Survey:
     return build_small_survey(tmp_path_factory.mktemp("small_survey"))
+
+
+@pytest.fixture(scope="session")
+def terrain_survey(tmp_path_factory) -> Survey:
+    root = tmp_path_factory.mktemp("terrain_survey")
+    return build_small_survey(root, TERRAIN_SURVEY, TERRAIN_LEVELS)

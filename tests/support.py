@@ -24,6 +24,23 @@ SMALL_SURVEY = {
     },
 }
 LEVELS = (0.2, 0.4, 0.6, 0.8, 1.0)
+#: A test split of four blocks over four seafloors (160 pings each: 4 submaps per block).
+TERRAIN_SURVEY = {
+    "seed": 5,
+    "blocks": {
+        "test": {"n_pings": 160, "origin_m": [0.0, 1500.0]},
+        "test-plain": {"n_pings": 160, "origin_m": [600.0, 1500.0], "heading_deg": 0.0,
+                       "terrain": "sediment_plain", "transit_s": 300.0},
+        "test-waves": {"n_pings": 160, "origin_m": [1200.0, 1500.0], "terrain": "sand_waves"},
+        "test-rocky": {"n_pings": 160, "origin_m": [1800.0, 1500.0], "heading_deg": 45.0,
+                       "terrain": "rocky"},
+    },
+}  # fmt: skip
+#: The terrain of each block of :data:`TERRAIN_SURVEY`'s test split.
+TERRAIN_OF_BLOCK = {"test": "glacial", "test-plain": "sediment_plain",
+                    "test-waves": "sand_waves", "test-rocky": "rocky"}  # fmt: skip
+#: The levels whose pairs the terrain survey builds (4 submaps per block: 2, 3, 4 pairs).
+TERRAIN_LEVELS = (0.6, 0.8, 1.0)
 
 
 def read_pings(reader, path, chunk_pings=1000):

@@ -199,8 +199,12 @@ def test_same_output_as_build_submaps_from_a_cube(released, tmp_path):
     back = pd.read_parquet(base / "out" / "manifest.parquet")
     assert back.columns.tolist() == ref.columns.tolist()
     assert back.dtypes.to_dict() == pd.read_parquet(tmp_path / "manifest.parquet").dtypes.to_dict()
-    same = [c for c in ref.columns if c not in ("time_start", "time_end", "file_start", "file_end")]
+    other = ("time_start", "time_end", "file_start", "file_end", "terrain")
+    same = [c for c in ref.columns if c not in other]
     pd.testing.assert_frame_equal(man[same], ref[same])
+    # the terrain: the one given (the workflow gives survey.terrain or the survey's name),
+    # or the cube's survey name where its files carry no terrain
+    assert man["terrain"].eq("survey").all() and ref["terrain"].eq("dotson-test").all()
     # the cube's file names carry the ids the patches store
     for col in ("file_start", "file_end"):
         assert ref[col].str.slice(7, 11).astype(int).astype(str).tolist() == man[col].tolist()

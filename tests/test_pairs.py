@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 from scipy.spatial import cKDTree
-from support import LEVELS
+from support import LEVELS, TERRAIN_LEVELS, TERRAIN_OF_BLOCK
 
 from mbesreg.geometry import apply_transform, invert_transform, rotation_angle_deg
 from mbesreg.pairs import (
@@ -17,11 +17,14 @@ from mbesreg.pairs import (
     PairStreams,
     along_track_axis,
     build_pairs,
+    count_pairs,
     crop_cloud,
     index_step,
     make_pair,
     open_pairs,
+    pair_index,
 )
+from mbesreg.pipeline import compute_metrics
 from mbesreg.submaps import open_submaps
 
 
@@ -46,6 +49,8 @@ def test_pair_counts_and_schema(small_survey):
         assert (d.table["ref_submap"] - d.table["src_submap"] == k).all()
         assert d.table["index"].tolist() == list(range(n - k))
         assert d.table["overlap"].eq(r).all()
+        assert d.table["terrain"].eq("glacial").all() and d.table["block"].eq("test").all()
+        assert d.table["registrability"].dtype == np.float64
 
 
 def test_pair_ids_unique_across_levels(small_survey):
@@ -164,3 +169,58 @@ def test_too_few_submaps_for_a_level(small_survey, tmp_path):
             tmp_path / "c.zarr",
             progress=False,
         )
+
+
+def test_pair_index_keeps_pairs_within_a_block():
+    # a split of two blocks (4 and 3 submaps) listed out of ping order, and another split
+    man = pd.DataFrame({
+        "submap_id": [10, 11, 12, 13, 14, 15, 16, 17],
+        "split": ["test"] * 7 + ["val"],
+        "ping_start": [60, 0, 20, 40, 100, 120, 140, 200],
+        "block": ["a", "a", "a", "a", "b", "b", "b", "val"],
+    })  # fmt: skip
+    # in ping order: a = 11, 12, 13, 10 (positions 0-3); b = 14, 15, 16 (positions 4-6)
+    assert pair_index(man, "test", 0.8) == [(0, 11, 12), (1, 12, 13), (2, 13, 10),
+                                            (4, 14, 15), (5, 15, 16)]  # fmt: skip
+    assert pair_index(man, "test", 0.4) == [(0, 11, 10)]  # k = 3: only block a is long enough
+    assert pair_index(man, "test", 0.2) == []
+    assert [count_pairs(man, "test", r) for r in LEVELS] == [0, 1, 3, 5, 7]
+    # without a block column a split is one block
+    assert count_pairs(man.drop(columns="block"), "test", 0.2) == 3
+
+
+def test_pairs_of_a_survey_of_several_terrains(terrain_survey):
+    man = pd.read_parquet(terrain_survey.submaps / "manifest.parquet").set_index("submap_id")
+    for r in TERRAIN_LEVELS:
+        d = open_pairs(*terrain_survey.pairs("test", r))
+        t = d.table
+        k = index_step(r)
+        assert len(t) == 4 * (4 - k)  # four blocks of four submaps
+        assert list(t.columns) == list(PAIR_COLUMNS) and d.src.shape == (len(t), 7000, 3)
+        # both submaps of every pair lie in the pair's block, k positions apart
+        assert (man.loc[t["src_submap"], "block"].to_numpy() == t["block"]).all()
+        assert (man.loc[t["ref_submap"], "block"].to_numpy() == t["block"]).all()
+        assert (t["ref_submap"] - t["src_submap"] == k).all()
+        assert (t["terrain"] == t["block"].map(TERRAIN_OF_BLOCK)).all()
+        assert t.groupby("block").size().to_dict() == dict.fromkeys(TERRAIN_OF_BLOCK, 4 - k)
+        # i counts over the whole split: the pair ids and the streams never repeat
+        assert t["pair_id"].is_unique
+        assert t["index"].tolist() == [4 * b + j for b in range(4) for j in range(4 - k)]
+    with pytest.raises(ValueError, match=r"no block of split 'test' has more than 4 submaps"):
+        build_pairs(terrain_survey.submaps, "test", 0.2, terrain_survey.root / "p.parquet",
+                    terrain_survey.root / "c.zarr", progress=False)  # fmt: skip
+    assert not (terrain_survey.root / "p.parquet").exists()
+
+
+def test_metrics_rows_carry_the_pairs_terrain(terrain_survey, tmp_path):
+    pairs, clouds = terrain_survey.pairs("test", 0.8)
+    t = pd.read_parquet(pairs)
+    preds = pd.DataFrame({"pair_id": t["pair_id"], "T_ref_src_pred": t["T_ref_src_gt"],
+                          "success": True})  # fmt: skip
+    preds.to_parquet(tmp_path / "pred.parquet", index=False)
+    m = compute_metrics(pairs, clouds, tmp_path / "pred.parquet", tmp_path / "m.parquet")
+    back = pd.read_parquet(tmp_path / "m.parquet")
+    assert list(back.columns[:4]) == ["pair_id", "terrain", "block", "registrability"]
+    assert back["terrain"].tolist() == t["terrain"].tolist()
+    assert np.array_equal(back["registrability"], t["registrability"])
+    assert back["recalled"].all() and len(m) == len(t)

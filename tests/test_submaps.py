@@ -19,7 +19,7 @@ from mbesreg.submaps import (
 MANIFEST_COLUMNS = [
     "submap_id", "split", "index_in_split", "ping_start", "ping_end", "n_soundings",
     "n_voxels", "origin_x", "origin_y", "origin_z", "min_x", "min_y", "min_z", "max_x",
-    "max_y", "max_z", "time_start", "time_end", "file_start", "file_end",
+    "max_y", "max_z", "time_start", "time_end", "file_start", "file_end", "block", "terrain",
 ]  # fmt: skip
 
 
@@ -46,6 +46,7 @@ def test_manifest(small_survey):
         assert (np.diff(s["ping_start"]) == 20).all()
         assert (s["ping_end"] <= a + n).all()
         assert s["index_in_split"].tolist() == list(range(len(s)))
+        assert s["block"].eq(split).all() and s["terrain"].eq("glacial").all()
     assert m["submap_id"].tolist() == list(range(len(m)))
     assert (m["n_voxels"] < m["n_soundings"]).all()
     assert (m["n_voxels"] > 15000).all()  # ~20-30k 1 m voxels per 100-ping submap
@@ -89,3 +90,11 @@ def test_too_short_split_is_an_error(small_survey, tmp_path):
         )
     assert not (tmp_path / "m.parquet").exists()
     assert not (tmp_path / "s.zarr").exists()
+
+
+def test_a_block_too_short_for_a_submap_is_an_error(terrain_survey, tmp_path):
+    # the split (640 pings) holds 161-ping submaps, none of its 160-ping blocks does
+    with pytest.raises(ValueError, match=r"block 'test' of split 'test' has 160 pings, fewer"):
+        build_submaps(terrain_survey.cube, tmp_path / "m.parquet", tmp_path / "s.zarr",
+                      pings_per_submap=161, progress=False)  # fmt: skip
+    assert not (tmp_path / "m.parquet").exists()

@@ -313,26 +313,7 @@ def check_config(config: dict) -> dict:
                 )
     survey = config["survey"]
     if survey["source"] == "simulator":
-        blocks = config["simulator"].get("blocks") or {}
-        if not any(b.get("n_pings", 0) > 0 for b in blocks.values()):
-            raise ConfigError("config key simulator.blocks: no block has pings")
-        need = set(pair_splits(config))
-        missing = sorted(s for s in need if blocks.get(s, {}).get("n_pings", 0) <= 0)
-        if missing:
-            raise ConfigError(
-                f"config key simulator.blocks: the benchmark needs split(s) "
-                f"{', '.join(missing)}, which the simulator does not survey"
-            )
-        ppm = config["submaps"]["pings_per_submap"]
-        for s, levels in pair_splits(config).items():
-            k_max = max(round(5 * (1 - r)) for r in levels)
-            n = blocks[s]["n_pings"]
-            n_sub = n_submaps_for(n, ppm, config["submaps"]["ping_step"])
-            if n_sub <= k_max:
-                raise ConfigError(
-                    f"config key simulator.blocks.{s}.n_pings: {n} pings give {n_sub} "
-                    f"submaps; the overlap levels need at least {k_max + 1}"
-                )
+        _check_simulator_blocks(config)
     elif survey["source"] == "dotson":
         root = survey.get("dotson_root")
         if not root or not Path(root).is_dir():
@@ -346,6 +327,59 @@ def check_config(config: dict) -> dict:
         if not survey.get("splits"):
             raise ConfigError("config key survey.splits: say which files form which split")
     return config
+
+
+def _check_simulator_blocks(config: dict) -> None:
+    """Every split the benchmark needs is surveyed, with enough submaps in one block."""
+    from .simulate.survey import block_split
+
+    sim = config["simulator"]
+    blocks = sim.get("blocks") or {}
+    by_split: dict[str, list[tuple[str, int]]] = {}
+    for name, b in blocks.items():
+        try:
+            split = block_split(name)
+        except ValueError as e:
+            raise ConfigError(f"config key simulator.blocks.{name}: {e}") from None
+        if b.get("n_pings", 0) > 0:
+            by_split.setdefault(split, []).append((name, int(b["n_pings"])))
+        if (b.get("terrain") or sim.get("terrain")) == "bag" and not sim.get("bag_path"):
+            raise ConfigError(
+                f"config key simulator.bag_path: block {name} is surveyed over terrain bag, "
+                "which needs the BAG file"
+            )
+    if not by_split:
+        raise ConfigError("config key simulator.blocks: no block has pings")
+    need = set(pair_splits(config))
+    missing = sorted(s for s in need if s not in by_split)
+    if missing:
+        raise ConfigError(
+            f"config key simulator.blocks: the benchmark needs split(s) "
+            f"{', '.join(missing)}, which the simulator does not survey"
+        )
+    ppm, step = config["submaps"]["pings_per_submap"], config["submaps"]["ping_step"]
+    for s, levels in pair_splits(config).items():
+        k_max = max(round(5 * (1 - r)) for r in levels)
+        sizes = [(name, n, n_submaps_for(n, ppm, step)) for name, n in sorted(by_split[s])]
+        if len(sizes) == 1 and sizes[0][2] <= k_max:
+            name, n, n_sub = sizes[0]
+            raise ConfigError(
+                f"config key simulator.blocks.{name}.n_pings: {n} pings give {n_sub} "
+                f"submaps; the overlap levels need at least {k_max + 1}"
+            )
+        for name, n, _ in sizes:
+            if len(sizes) > 1 and n < ppm:
+                raise ConfigError(
+                    f"config key simulator.blocks.{name}.n_pings: {n} pings, fewer than one "
+                    f"submap ({ppm}): a block of a split with several is cut on its own"
+                )
+        if max(n_sub for _, _, n_sub in sizes) <= k_max:
+            listed = ", ".join(f"{name} {n_sub}" for name, _, n_sub in sizes)
+            raise ConfigError(
+                f"config key simulator.blocks: no block of split {s} has more than {k_max} "
+                f"submaps ({listed}); the overlap levels pair submaps up to {k_max} apart "
+                "within one block"
+            )
 
 
 def load_config(path: str | Path, overrides: dict | None = None) -> dict:

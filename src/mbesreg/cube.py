@@ -19,8 +19,9 @@ array               shape / dtype          meaning
 Every array records its dimension names (``ping``, ``beam``, ``xyz``, ``nav_field``) so
 xarray opens the store. Group attributes: ``survey``, ``sonar``, ``crs`` (``EPSG:<code>``),
 ``epsg``, ``z_convention`` (``elevation_up``), ``source_files`` (name, sha256, pings, file
-id, split of each file), ``split_names``, ``nav_fields``, ``mbesreg_version``. No
-timestamps, so the same input gives a byte-identical cube.
+id, split of each file, and its ``block`` and ``terrain`` where the survey tags them: the
+submaps stage cuts each block on its own and records its terrain), ``split_names``,
+``nav_fields``, ``mbesreg_version``. No timestamps, so the same input gives a byte-identical cube.
 """
 
 from __future__ import annotations
@@ -101,10 +102,13 @@ def write_cube(
     chunk_pings: int = 1000,
     progress: bool = True,
     extra_attrs: dict | None = None,
+    tags_of_file: Callable[[Path], dict] | None = None,
 ) -> Cube:
     """Read ``files`` (concatenated in the given order) with ``reader`` into a new cube.
 
-    ``split_of_file`` maps each file to ``"train"``, ``"val"``, ``"test"`` or None. The
+    ``split_of_file`` maps each file to ``"train"``, ``"val"``, ``"test"`` or None;
+    ``tags_of_file`` (optional) to extra entries of its ``source_files`` record (the
+    survey's ``block`` and ``terrain``). The
     cube is written to a temporary folder and renamed into place when complete, so a failure
     leaves no half-written output. Raises :class:`ReaderError` for unreadable input.
     """
@@ -174,6 +178,7 @@ def write_cube(
                     "pings": n_file,
                     "file_id": file_id_from_name(f),
                     "split": split_name,
+                    **(tags_of_file(f) if tags_of_file else {}),
                     "sonar": info.sonar,
                     **({"extra": info.extra} if info.extra else {}),
                 }

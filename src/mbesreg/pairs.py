@@ -1,7 +1,9 @@
 """Registration pairs (protocol section 3): crop, transform, resample, jitter, shuffle.
 
 For overlap level ``r`` the index step is ``k = round(5 (1 - r))`` (4, 3, 2, 1, 0) and pair
-``i`` is (source = submap i, reference = submap i + k) within one split. Per pair, in the
+``i`` is (source = submap i, reference = submap i + k) within one split, both in the same
+survey block (:func:`pair_index`: a split of several blocks pairs no submaps across two;
+``i`` still counts over the whole split). Per pair, in the
 authors' order: (1) the pair frame, the float64 joint mean of both raw submaps subtracted;
 (2) each cloud cropped to 70 % on one side of a vertical plane through its own centroid,
 whose normal is never within arccos(0.9) = 25.84 deg of the along-track axis; (3) the
@@ -15,7 +17,9 @@ The transform stream does not involve the data or the level, so pair i carries t
 transform at every overlap level, as in the authors' test set.
 
 Outputs of :func:`build_pairs` for one (split, level): ``pairs.parquet`` (one row per
-pair, see :data:`PAIR_COLUMNS`) and ``clouds.zarr`` with ``src`` and ``ref``, float32
+pair, see :data:`PAIR_COLUMNS`: each pair's block and terrain, from the submaps manifest,
+and its :func:`mbesreg.registrability.registrability`, computed on the two cropped clouds
+at their true position) and ``clouds.zarr`` with ``src`` and ``ref``, float32
 (n_pairs, 7000, 3), row j belonging to row j of the table, in the pair frame.
 """
 
@@ -32,20 +36,24 @@ from tqdm.auto import tqdm
 from ._atomic import atomic_dir, atomic_file
 from .cube import SPLIT_NAMES
 from .geometry import invert_transform, make_transform, rot_z
+from .registrability import REGISTRABILITY_COLUMNS, registrability
 from .submaps import open_submaps
 
 __all__ = [
     "PAIR_COLUMNS",
+    "PAIR_COLUMNS_IN_METRICS",
     "PairConfig",
     "PairStreams",
     "PairsData",
     "build_pairs",
+    "count_pairs",
     "crop_cloud",
     "index_step",
     "make_pair",
     "open_pairs",
     "pair_centroid",
     "pair_config",
+    "pair_index",
     "random_transform",
     "submap_points",
 ]
@@ -68,7 +76,13 @@ PAIR_COLUMNS = (
     "n_ref_voxels",
     "n_src_cropped",
     "n_ref_cropped",
+    "block",
+    "terrain",
+    *REGISTRABILITY_COLUMNS,
 )
+
+#: Columns of pairs.parquet every per-pair metrics row carries (after ``pair_id``).
+PAIR_COLUMNS_IN_METRICS = ("terrain", "block", "registrability")
 
 _ZSTD = zarr.codecs.ZstdCodec(level=3)
 
@@ -86,6 +100,8 @@ class PairConfig:
     trans_max_m: tuple[float, float, float] = (40.0, 40.0, 2.0)
     jitter_sigma_m: tuple[float, float, float] = (0.5, 0.5, 0.2)
     jitter_clip_m: tuple[float, float, float] = (2.5, 2.5, 1.0)
+    registrability_cell_m: float = 2.0
+    registrability_smoothing_m: float = 2.0
 
     @property
     def n_points(self) -> int:
@@ -99,6 +115,29 @@ def index_step(overlap: float) -> int:
     if not 0 <= k <= 4 or abs(5 * (1 - float(overlap)) - k) > 1e-9:
         raise ValueError(f"overlap {overlap} is not one of 0.2, 0.4, 0.6, 0.8, 1.0")
     return k
+
+
+def pair_index(manifest: pd.DataFrame, split: str, overlap: float) -> list[tuple[int, int, int]]:
+    """The pairs of one (split, level): ``[(i, src submap id, ref submap id), ...]``.
+
+    The split's submaps in ping order, ``i`` the source's position among them; the
+    reference is ``k = index_step(overlap)`` positions on, in the same block (the
+    manifest's ``block`` column; a manifest without one is one block per split).
+    """
+    k = index_step(overlap)
+    m = manifest.loc[manifest["split"] == split].sort_values("ping_start")
+    ids = m["submap_id"].to_numpy()
+    block = m["block"].to_numpy() if "block" in m.columns else np.zeros(len(m))
+    return [
+        (i, int(ids[i]), int(ids[i + k]))
+        for i in range(len(ids) - k)
+        if len(set(block[i : i + k + 1])) == 1
+    ]
+
+
+def count_pairs(manifest: pd.DataFrame, split: str, overlap: float) -> int:
+    """How many pairs one (split, level) has (:func:`pair_index`)."""
+    return len(pair_index(manifest, split, overlap))
 
 
 class PairStreams:
@@ -190,8 +229,10 @@ def make_pair(
 
     ``centroid`` is the joint float64 mean of the two submaps' RAW soundings (the pair
     frame's origin). Returns ``src``, ``ref`` (float64, pair frame), ``T_ref_src_gt``, the
-    crop directions, the yaw and the crop sizes. ``jitter=False`` skips the noise (for
-    checking that ``T_ref_src_gt`` maps the transformed source back exactly).
+    crop directions, the yaw, the crop sizes and the cropped clouds at their true position
+    (``src_cropped``, ``ref_cropped``: before the perturbation, resampling and jitter).
+    ``jitter=False`` skips the noise (for checking that ``T_ref_src_gt`` maps the
+    transformed source back exactly).
     """
     src = src_abs_voxels - centroid
     ref = ref_abs_voxels - centroid
@@ -220,6 +261,8 @@ def make_pair(
         "n_ref_voxels": int(ref.shape[0]),
         "n_src_cropped": int(src_c.shape[0]),
         "n_ref_cropped": int(ref_c.shape[0]),
+        "src_cropped": src_c,
+        "ref_cropped": ref_c,
     }
 
 
@@ -260,13 +303,23 @@ def build_pairs(
     ids = store.split_ids(split)
     if len(ids) == 0:
         raise ValueError(f"{store.path}: split {split!r} has no submaps")
-    if len(ids) <= k:
+    index = pair_index(store.manifest, split, overlap)
+    if not index:
+        m = store.manifest[store.manifest["split"] == split]
+        sizes = m.groupby("block", sort=True).size() if "block" in m.columns else {}
+        if len(sizes) > 1:
+            listed = ", ".join(f"{b} {n}" for b, n in sizes.items())
+            raise ValueError(
+                f"{store.path}: no block of split {split!r} has more than {k} submaps "
+                f"({listed}); overlap {overlap:.1f} pairs submaps {k} apart in one block"
+            )
         raise ValueError(
             f"{store.path}: split {split!r} has {len(ids)} submaps; overlap {overlap:.1f} "
             f"pairs submaps {k} apart and needs at least {k + 1}"
         )
     man = store.manifest.set_index("submap_id")
-    n_pairs = len(ids) - k
+    default_terrain = str(store.group.attrs.get("cube_attrs", {}).get("survey") or "survey")
+    n_pairs = len(index)
     n = cfg.n_points
     rows = []
     with atomic_dir(clouds_path) as tmp:
@@ -284,16 +337,21 @@ def build_pairs(
         }
         buf = {"src": [], "ref": []}
         start = 0
-        for i in tqdm(
-            range(n_pairs), desc=f"pairs {split} {overlap:.1f}", unit="pair", disable=not progress
-        ):
-            s_id, r_id = int(ids[i]), int(ids[i + k])
+        bar = tqdm(index, desc=f"pairs {split} {overlap:.1f}", unit="pair", disable=not progress)
+        for row_no, (i, s_id, r_id) in enumerate(bar):
             centroid = pair_centroid(man, s_id, r_id)
             src_abs = submap_points(store, man, s_id)
             ref_abs = submap_points(store, man, r_id)
             pair = make_pair(src_abs, ref_abs, centroid, PairStreams(cfg.seed, split, i), cfg)
             buf["src"].append(pair["src"].astype(np.float32))
             buf["ref"].append(pair["ref"].astype(np.float32))
+            src_row = man.loc[s_id]
+            reg = registrability(
+                pair["src_cropped"],
+                pair["ref_cropped"],
+                cell_m=cfg.registrability_cell_m,
+                smoothing_m=cfg.registrability_smoothing_m,
+            )
             rows.append(
                 {
                     "pair_id": f"{split}-{overlap:.1f}-{i:05d}",
@@ -312,9 +370,14 @@ def build_pairs(
                     "n_ref_voxels": pair["n_ref_voxels"],
                     "n_src_cropped": pair["n_src_cropped"],
                     "n_ref_cropped": pair["n_ref_cropped"],
+                    "block": str(src_row["block"]) if "block" in man.columns else split,
+                    "terrain": (
+                        str(src_row["terrain"]) if "terrain" in man.columns else default_terrain
+                    ),
+                    **reg,
                 }
             )
-            if len(buf["src"]) == write_chunk or i == n_pairs - 1:
+            if len(buf["src"]) == write_chunk or row_no == n_pairs - 1:
                 end = start + len(buf["src"])
                 for name in ("src", "ref"):
                     arrays[name][start:end] = np.stack(buf[name])

@@ -16,7 +16,7 @@ from ._atomic import atomic_file
 from .cube import write_cube
 from .io import detect_format, get_reader
 from .metrics import evaluate_predictions
-from .pairs import open_pairs
+from .pairs import PAIR_COLUMNS_IN_METRICS, open_pairs
 from .survey_files import resolve_files
 
 __all__ = [
@@ -57,6 +57,7 @@ def build_cube(survey: dict, raw_dir: str | Path | None, output: str | Path):
         reader,
         survey=survey["name"],
         split_of_file=lambda f: sf.split_of[str(f)],
+        tags_of_file=lambda f: sf.tags_of.get(str(f), {}),
         n_beams=n_beams,
         epsg=epsg,
         sonar=survey.get("sonar") or sf.sonar,
@@ -73,7 +74,11 @@ def compute_metrics(
     resolution_m: float = 2.0,
     distance_scale: float = 1.0,
 ) -> pd.DataFrame:
-    """Per-pair metrics of one prediction file (protocol section 5)."""
+    """Per-pair metrics of one prediction file (protocol section 5).
+
+    Each row also carries its pair's :data:`~mbesreg.pairs.PAIR_COLUMNS_IN_METRICS`
+    (terrain, block, registrability) from ``pairs.parquet``, after ``pair_id``.
+    """
     data = open_pairs(pairs_path, clouds_path)
     preds = pd.read_parquet(predictions_path)
     df = evaluate_predictions(
@@ -85,6 +90,9 @@ def compute_metrics(
         progress=True,
         distance_scale=distance_scale,
     )
+    carried = [c for c in PAIR_COLUMNS_IN_METRICS if c in data.table.columns]
+    for j, c in enumerate(carried):  # rows are in pairs.parquet's order
+        df.insert(1 + j, c, data.table[c].to_numpy())
     with atomic_file(out_path) as tmp:
         df.to_parquet(tmp, index=False)
     return df

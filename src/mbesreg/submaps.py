@@ -6,7 +6,12 @@ Outputs of :func:`build_submaps`:
 ``index_in_split``, ``ping_start``/``ping_end`` (cube ping indices, end exclusive),
 ``n_soundings`` (beams with a sounding), ``n_voxels``, ``origin_x/y/z`` (the float64 mean of
 the raw soundings, the submap's origin), ``min_x .. max_z`` (absolute bounds of the raw
-soundings), ``time_start``/``time_end`` and ``file_start``/``file_end`` (source file names).
+soundings), ``time_start``/``time_end`` and ``file_start``/``file_end`` (source file names),
+``block`` (the survey block it lies in) and ``terrain`` (that block's seafloor).
+
+A split may hold several blocks (the simulator's ``test``, ``test-plain``, ...: physically
+apart): each block is cut on its own, so no submap straddles two; ``index_in_split`` runs
+over the whole split. A user's survey has one block per split (named after it).
 
 ``submaps.zarr``: ``points`` (N, 3) float32, the voxel means of every submap relative to
 its origin, concatenated; ``offsets`` (n_submaps + 1,) int64 so submap ``k`` is
@@ -161,7 +166,8 @@ class SubmapWriter:
         return self
 
     def add(self, raw: np.ndarray, **row) -> dict:
-        """Add one submap from its raw (M, 3) soundings; ``row`` holds its other columns."""
+        """Add one submap from its raw (M, 3) soundings; ``row`` holds its other columns
+        (``block`` defaults to the split, ``terrain`` to ``"survey"``)."""
         origin = raw.mean(axis=0)
         vox = voxel_downsample(raw - origin, self.voxel_size)
         self._buf.append(vox.astype(np.float32))
@@ -170,6 +176,7 @@ class SubmapWriter:
         self._counts.append(self._counts[-1] + vox.shape[0])
         self._n_sound.append(int(raw.shape[0]))
         lo, hi = raw.min(axis=0), raw.max(axis=0)
+        full_split = row["split"]
         full = {
             "submap_id": len(self.rows),
             "split": row.pop("split"),
@@ -185,6 +192,8 @@ class SubmapWriter:
             "time_end": float(row.pop("time_end")),
             "file_start": row.pop("file_start"),
             "file_end": row.pop("file_end"),
+            "block": str(row.pop("block", None) or full_split),
+            "terrain": str(row.pop("terrain", None) or "survey"),
         }  # fmt: skip
         if row:
             raise TypeError(f"unexpected manifest columns: {sorted(row)}")
@@ -235,11 +244,13 @@ def build_submaps(
     read_pings: int = 2000,
     progress: bool = True,
 ) -> pd.DataFrame:
-    """Cut the cube into submaps per split, voxelise each, and write manifest and store.
+    """Cut the cube into submaps per block, voxelise each, and write manifest and store.
 
-    The cube is read in windows of ``read_pings`` pings (memory stays bounded whatever the
-    survey size). Raises ValueError naming the cube when a split is too short for one
-    submap or no split has pings.
+    A block is a run of pings whose source files carry the same ``block`` tag (none: the
+    split); its ``terrain`` tag (none: the cube's survey name) goes to the manifest. The
+    cube is read in windows of ``read_pings`` pings (memory stays bounded whatever the
+    survey size). Raises ValueError naming the cube when a split or block is too short for
+    one submap or no split has pings.
     """
     cube = open_cube(cube_path)
     ranges = cube.split_ranges()
@@ -253,37 +264,55 @@ def build_submaps(
             )
     time = cube.array("time")
     file_index = cube.array("file_index")
-    names = [s["name"] for s in cube.attrs.get("source_files", [])]
+    sources = cube.attrs.get("source_files", [])
+    names = [s["name"] for s in sources]
+    segments = {
+        name: _blocks_of(cube, sources, file_index, a, b) for name, (a, b) in ranges.items()
+    }
+    for name, segs in segments.items():
+        for block, _, a, b in segs:
+            if len(segs) > 1 and b - a < pings_per_submap:
+                raise ValueError(
+                    f"{cube.path}: block {block!r} of split {name!r} has {b - a} pings, "
+                    f"fewer than one submap ({pings_per_submap} pings)"
+                )
     read_pings = max(read_pings, pings_per_submap)
-    total = sum(n_submaps_for(b - a, pings_per_submap, ping_step) for a, b in ranges.values())
+    total = sum(
+        n_submaps_for(b - a, pings_per_submap, ping_step)
+        for segs in segments.values()
+        for _, _, a, b in segs
+    )
     with SubmapWriter(manifest_path, store_path, voxel_size=voxel_size, progress_total=total,
                       progress=progress) as out:  # fmt: skip
         for name in SPLIT_NAMES:
             if name not in ranges:
                 continue
-            a, b = ranges[name]
-            starts = a + submap_starts(b - a, pings_per_submap, ping_step)
-            w0, window = None, None
-            for j, s in enumerate(starts):
-                e = s + pings_per_submap
-                if window is None or e > w0 + window.shape[0]:
-                    w0 = int(s)
-                    window = cube.xyz[w0 : min(w0 + read_pings, b)]
-                block = window[s - w0 : e - w0].reshape(-1, 3)
-                raw = block[np.all(np.isfinite(block), axis=1)]
-                if raw.shape[0] == 0:
-                    raise ValueError(f"{cube.path}: pings {s}..{e - 1} hold no sounding")
-                out.add(
-                    raw,
-                    split=name,
-                    index_in_split=j,
-                    ping_start=s,
-                    ping_end=e,
-                    time_start=time[s],
-                    time_end=time[e - 1],
-                    file_start=names[file_index[s]] if names else "",
-                    file_end=names[file_index[e - 1]] if names else "",
-                )
+            j = 0
+            for block, terrain, a, b in segments[name]:
+                w0, window = None, None
+                for s in a + submap_starts(b - a, pings_per_submap, ping_step):
+                    e = s + pings_per_submap
+                    if window is None or e > w0 + window.shape[0]:
+                        w0 = int(s)
+                        window = cube.xyz[w0 : min(w0 + read_pings, b)]
+                    pts = window[s - w0 : e - w0].reshape(-1, 3)
+                    raw = pts[np.all(np.isfinite(pts), axis=1)]
+                    if raw.shape[0] == 0:
+                        raise ValueError(f"{cube.path}: pings {s}..{e - 1} hold no sounding")
+                    out.add(
+                        raw,
+                        split=name,
+                        index_in_split=j,
+                        ping_start=s,
+                        ping_end=e,
+                        time_start=time[s],
+                        time_end=time[e - 1],
+                        file_start=names[file_index[s]] if names else "",
+                        file_end=names[file_index[e - 1]] if names else "",
+                        block=block,
+                        terrain=terrain,
+                    )
+                    j += 1
         out.attrs = {
             "pings_per_submap": pings_per_submap,
             "ping_step": ping_step,
@@ -291,3 +320,21 @@ def build_submaps(
         }
     manifest = out.manifest
     return manifest
+
+
+def _blocks_of(cube, sources: list[dict], file_index: np.ndarray, a: int, b: int) -> list:
+    """``[(block, terrain, start, end), ...]``: the runs of one block in pings ``a:b``."""
+    default = str(cube.attrs.get("survey") or "survey")
+    split = [s.get("split") for s in sources]
+    block = np.array([s.get("block") or split[k] or "" for k, s in enumerate(sources)] or [""])
+    terrain = [s.get("terrain") or default for s in sources] or [default]
+    fi = file_index[a:b] if sources else np.zeros(b - a, dtype=np.int64)
+    tag = block[fi]
+    cuts = np.flatnonzero(tag[1:] != tag[:-1]) + 1
+    starts = np.r_[0, cuts]
+    ends = np.r_[cuts, b - a]
+    split_name = SPLIT_NAMES[int(cube.array("split")[a])]
+    return [
+        (str(tag[s]) or split_name, str(terrain[fi[s]]), a + int(s), a + int(e))
+        for s, e in zip(starts, ends, strict=True)
+    ]

@@ -10,19 +10,23 @@ Two sources (``survey.source`` in the config):
   names (``EM2040-0070-...`` is file 70), as in the DotsonEast split (train 12-76, test
   77-84, val 85-95).
 
-Files are concatenated in name order (protocol section 1).
+Files are concatenated in name order (protocol section 1). Each file also carries tags
+for the cube (:attr:`SurveyFiles.tags_of`): its ``block`` (the simulator's block; a user's
+file: its split) and its ``terrain`` (the simulator block's seafloor; a user's file:
+:func:`terrain_label`, ``survey.terrain`` or else the survey's name).
 """
 
 from __future__ import annotations
 
 import glob
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from .cube import file_id_from_name
+from .simulate.presets import canonical_terrain
 
-__all__ = ["SurveyFiles", "resolve_files", "split_by_file_id"]
+__all__ = ["SurveyFiles", "resolve_files", "split_by_file_id", "terrain_label"]
 
 
 @dataclass
@@ -32,6 +36,13 @@ class SurveyFiles:
     epsg: int | None = None
     sonar: str | None = None
     n_beams: int | None = None
+    #: file path -> ``{"block": ..., "terrain": ...}`` (recorded in the cube's source files)
+    tags_of: dict[str, dict] = field(default_factory=dict)
+
+
+def terrain_label(survey: dict) -> str:
+    """The terrain name of a user's survey (``survey.terrain``, else ``survey.name``)."""
+    return str(survey.get("terrain") or survey.get("name") or "survey")
 
 
 def split_by_file_id(path: Path, splits: dict) -> str | None:
@@ -67,12 +78,21 @@ def resolve_files(survey: dict, raw_dir: str | Path | None = None) -> SurveyFile
         desc = json.loads(desc_path.read_text())
         entries = sorted(desc["files"], key=lambda e: e["name"])
         files = [raw_dir / e["name"] for e in entries]
+        # a survey.json of an older simulator has no per-file tags: its one terrain
+        default = canonical_terrain((desc.get("config") or {}).get("terrain") or "glacial")
         return SurveyFiles(
             files=files,
             split_of={str(raw_dir / e["name"]): e["split"] for e in entries},
             epsg=desc.get("epsg"),
             sonar=desc.get("sonar"),
             n_beams=desc.get("n_beams"),
+            tags_of={
+                str(raw_dir / e["name"]): {
+                    "block": e.get("block") or e["split"],
+                    "terrain": e.get("terrain") or default,
+                }
+                for e in entries
+            },
         )
     if source != "files":
         raise ValueError(f"unknown survey.source {source!r} (simulator or files)")
@@ -90,4 +110,6 @@ def resolve_files(survey: dict, raw_dir: str | Path | None = None) -> SurveyFile
     split_of = {str(f): split_by_file_id(f, splits) for f in files}
     if not any(split_of.values()):
         raise ValueError("no raw file falls in any split (check survey.splits)")
-    return SurveyFiles(files=files, split_of=split_of)
+    label = terrain_label(survey)
+    tags_of = {f: {"block": s, "terrain": label} for f, s in split_of.items() if s}
+    return SurveyFiles(files=files, split_of=split_of, tags_of=tags_of)

@@ -25,8 +25,9 @@ from mbesreg.config import (
 )
 from mbesreg.evaluate import predictions_sha256
 from mbesreg.methods import adapter_source_hash
-from mbesreg.pairs import index_step
+from mbesreg.pairs import count_pairs
 from mbesreg.predict import shard_blocks
+from mbesreg.survey_files import terrain_label
 
 validate(config, schema="../schemas/config.schema.yaml")
 # weights given relative to the repository (the model zoo, models/) also work from another
@@ -107,8 +108,7 @@ def pairs_of(wildcards):
 def n_pairs(survey, split, overlap):
     """Pairs of a (split, level), from the submaps checkpoint's manifest."""
     manifest = checkpoints.submaps.get(survey=survey).output.manifest
-    splits = pd.read_parquet(manifest, columns=["split"])["split"]
-    return int((splits == split).sum()) - index_step(float(overlap))
+    return count_pairs(pd.read_parquet(manifest), split, float(overlap))
 
 
 def eval_levels():

@@ -13,5 +13,6 @@ checkpoint submaps:
     params:
         submaps=canonical(config["submaps"]),
         splits=sorted(PAIR_LEVELS),
+        terrain=terrain_label(config["survey"]) if DOTSON else None,
     script:
         "../scripts/build_submaps.py"

@@ -27,6 +27,12 @@ $defs:
   split_name:
     type: string
     enum: [train, val, test]
+  terrain:
+    type: string
+    enum: [glacial, procedural, sediment_plain, sand_waves, rocky, canyon, bag]
+    description: >
+      a seafloor preset (mbesreg.simulate.presets; procedural is glacial's older name) or
+      bag (the real gridded surface of simulator.bag_path)
   block:
     type: object
     additionalProperties: false
@@ -37,6 +43,23 @@ $defs:
       heading_deg: {type: number, default: 90.0, description: "heading of the first line (deg, clockwise from north)"}
       line_length_m: {type: number, exclusiveMinimum: 0, default: 600.0}
       line_spacing_m: {type: number, exclusiveMinimum: 0, default: 250.0}
+      terrain:
+        oneOf: [{$ref: "#/$defs/terrain"}, {type: "null"}]
+        default: null
+        description: this block's seafloor (null = simulator.terrain)
+      transit_s:
+        type: number
+        minimum: 0
+        default: 600.0
+        description: >
+          seconds from the previous block's last ping to this block's first (the first
+          block starts at simulator.start_time)
+      vehicle:
+        type: object
+        default: {}
+        description: >
+          overrides of simulator.vehicle for this block (its keys; e.g. altitude_m over a
+          shallow surface)
   method:
     type: object
     additionalProperties: false
@@ -162,6 +185,13 @@ properties:
         type: [string, "null"]
         default: null
         description: sonar name recorded in the cube (null = what the reader reports)
+      terrain:
+        type: [string, "null"]
+        pattern: "^[A-Za-z0-9][A-Za-z0-9_.-]*$"
+        default: null
+        description: >
+          source files or dotson: the terrain name every pair of the survey carries (null =
+          survey.name); the simulator names each block's terrain itself
 
   simulator:
     type: object
@@ -169,7 +199,7 @@ properties:
     default: {}
     properties:
       seed: {type: integer, minimum: 0, default: 0}
-      terrain: {type: string, enum: [procedural, bag], default: procedural}
+      terrain: {$ref: "#/$defs/terrain", default: glacial}
       bag_path: {type: [string, "null"], default: null, description: "BAG surface for terrain: bag"}
       origin_easting_m: {type: number, default: 460000.0}
       origin_northing_m: {type: number, default: 1770000.0}
@@ -182,10 +212,15 @@ properties:
         type: object
         additionalProperties: false
         default: {}
+        description: >
+          survey blocks, each named after its split or <split>-<label> (test-plain): a split
+          may hold several, surveyed in name order, each over its own terrain
         properties:
           train: {$ref: "#/$defs/block"}
           test: {$ref: "#/$defs/block"}
           val: {$ref: "#/$defs/block"}
+        patternProperties:
+          "^(train|val|test)-[A-Za-z0-9_]+$": {$ref: "#/$defs/block"}
       procedural:
         type: object
         additionalProperties: false
@@ -210,6 +245,88 @@ properties:
           mounds_per_km2: {type: number, minimum: 0, default: 60.0}
           mound_height_m: {$ref: "#/$defs/range2", default: [1.0, 4.0]}
           mound_radius_m: {$ref: "#/$defs/range2", default: [3.0, 12.0]}
+          tile_size_m: {type: number, exclusiveMinimum: 0, default: 256.0}
+      sediment_plain:
+        type: object
+        additionalProperties: false
+        default: {}
+        description: the sediment_plain preset (mbesreg.simulate.presets.SedimentPlainTerrain)
+        properties:
+          resolution_m: {type: number, exclusiveMinimum: 0, default: 0.5}
+          base_elevation_m: {type: number, default: -850.0}
+          slope_percent: {type: number, minimum: 0, default: 0.5}
+          slope_azimuth_deg: {type: number, default: 200.0}
+          roughness_amplitude_m: {type: number, minimum: 0, default: 3.0}
+          roughness_wavelength_max_m: {type: number, exclusiveMinimum: 0, default: 2000.0}
+          roughness_wavelength_min_m: {type: number, exclusiveMinimum: 0, default: 4.0}
+          roughness_hurst: {type: number, exclusiveMinimum: 0, maximum: 1.5, default: 0.9}
+          mounds_per_km2: {type: number, minimum: 0, default: 15.0}
+          mound_height_m: {$ref: "#/$defs/range2", default: [0.3, 1.2]}
+          mound_radius_m: {$ref: "#/$defs/range2", default: [4.0, 12.0]}
+          tile_size_m: {type: number, exclusiveMinimum: 0, default: 256.0}
+      sand_waves:
+        type: object
+        additionalProperties: false
+        default: {}
+        description: the sand_waves preset (mbesreg.simulate.presets.SandWavesTerrain)
+        properties:
+          resolution_m: {type: number, exclusiveMinimum: 0, default: 0.5}
+          base_elevation_m: {type: number, default: -850.0}
+          slope_percent: {type: number, minimum: 0, default: 0.5}
+          slope_azimuth_deg: {type: number, default: 200.0}
+          wavelength_m: {type: number, exclusiveMinimum: 0, default: 30.0, description: "crest spacing"}
+          height_m: {type: number, minimum: 0, default: 1.5, description: "crest-to-trough height"}
+          height_variation: {type: number, minimum: 0, default: 0.5}
+          asymmetry: {type: number, minimum: 0, maximum: 0.95, default: 0.4}
+          crest_azimuth_deg: {type: number, default: 150.0}
+          crest_warp_m: {type: number, minimum: 0, default: 40.0}
+          crest_warp_wavelength_m: {type: number, exclusiveMinimum: 0, default: 800.0}
+          variation_wavelength_m: {type: number, exclusiveMinimum: 0, default: 400.0}
+          roughness_amplitude_m: {type: number, minimum: 0, default: 1.0}
+          roughness_wavelength_max_m: {type: number, exclusiveMinimum: 0, default: 2000.0}
+          roughness_wavelength_min_m: {type: number, exclusiveMinimum: 0, default: 4.0}
+          roughness_hurst: {type: number, exclusiveMinimum: 0, maximum: 1.5, default: 1.0}
+          tile_size_m: {type: number, exclusiveMinimum: 0, default: 256.0}
+      rocky:
+        type: object
+        additionalProperties: false
+        default: {}
+        description: the rocky preset (mbesreg.simulate.presets.RockyTerrain)
+        properties:
+          resolution_m: {type: number, exclusiveMinimum: 0, default: 0.5}
+          base_elevation_m: {type: number, default: -850.0}
+          slope_percent: {type: number, minimum: 0, default: 3.0}
+          slope_azimuth_deg: {type: number, default: 200.0}
+          roughness_amplitude_m: {type: number, minimum: 0, default: 14.0}
+          roughness_wavelength_max_m: {type: number, exclusiveMinimum: 0, default: 1000.0}
+          roughness_wavelength_min_m: {type: number, exclusiveMinimum: 0, default: 1.0}
+          roughness_hurst: {type: number, exclusiveMinimum: 0, maximum: 1.5, default: 0.45}
+          outcrop_amplitude_m: {type: number, minimum: 0, default: 6.0}
+          outcrop_wavelength_m: {type: number, exclusiveMinimum: 0, default: 80.0}
+          boulders_per_km2: {type: number, minimum: 0, default: 3000.0}
+          boulder_height_m: {$ref: "#/$defs/range2", default: [0.5, 2.5]}
+          boulder_radius_m: {$ref: "#/$defs/range2", default: [0.8, 3.0]}
+          tile_size_m: {type: number, exclusiveMinimum: 0, default: 256.0}
+      canyon:
+        type: object
+        additionalProperties: false
+        default: {}
+        description: the canyon preset (mbesreg.simulate.presets.CanyonTerrain)
+        properties:
+          resolution_m: {type: number, exclusiveMinimum: 0, default: 0.5}
+          base_elevation_m: {type: number, default: -850.0}
+          slope_percent: {type: number, minimum: 0, default: 12.0}
+          slope_azimuth_deg: {type: number, default: 200.0}
+          roughness_amplitude_m: {type: number, minimum: 0, default: 8.0}
+          roughness_wavelength_max_m: {type: number, exclusiveMinimum: 0, default: 2000.0}
+          roughness_wavelength_min_m: {type: number, exclusiveMinimum: 0, default: 2.0}
+          roughness_hurst: {type: number, exclusiveMinimum: 0, maximum: 1.5, default: 0.7}
+          channels_per_km2: {type: number, minimum: 0, default: 2.0}
+          channel_width_m: {$ref: "#/$defs/range2", default: [80.0, 200.0]}
+          channel_depth_m: {$ref: "#/$defs/range2", default: [15.0, 40.0]}
+          gullies_per_km2: {type: number, minimum: 0, default: 60.0}
+          gully_width_m: {$ref: "#/$defs/range2", default: [10.0, 30.0]}
+          gully_depth_m: {$ref: "#/$defs/range2", default: [1.5, 5.0]}
           tile_size_m: {type: number, exclusiveMinimum: 0, default: 256.0}
       vehicle:
         type: object
@@ -279,6 +396,16 @@ properties:
       trans_max_m: {$ref: "#/$defs/vec3", default: [40.0, 40.0, 2.0]}
       jitter_sigma_m: {$ref: "#/$defs/vec3", default: [0.5, 0.5, 0.2]}
       jitter_clip_m: {$ref: "#/$defs/vec3", default: [2.5, 2.5, 1.0]}
+      registrability_cell_m:
+        type: number
+        exclusiveMinimum: 0
+        default: 2.0
+        description: cell of the height map each pair's registrability is computed on
+      registrability_smoothing_m:
+        type: number
+        minimum: 0
+        default: 2.0
+        description: Gaussian smoothing of that height map before its gradients (0 = none)
 
   benchmark:
     type: object

@@ -22,6 +22,7 @@ def main():
             snakemake.output.store,
             voxel_size=p["voxel_size_m"],
             splits=snakemake.params.splits,
+            terrain=snakemake.params.terrain,
         )
         return
     from mbesreg.submaps import build_submaps

@@ -259,6 +259,7 @@ def build_submaps_from_dotson(
     splits: Sequence[str] = SPLIT_NAMES,
     folder: str = PATCH_FOLDER,
     progress: bool = True,
+    terrain: str = "survey",
 ) -> pd.DataFrame:
     """Write the submaps stage output (as :func:`mbesreg.submaps.build_submaps`) from the
     released DotsonEast patches under ``root``.
@@ -281,6 +282,7 @@ def build_submaps_from_dotson(
       differ from a whole-survey ping index by the < 20 trailing pings of a split that no
       patch covers (not recorded in the release), and depend on which splits are built.
     * ``n_soundings``: the patch's point count (rows with a non-finite value dropped).
+    * ``block``: the split (one block per split); ``terrain``: ``terrain``.
     * ``time_start``/``time_end``: NaN (the patches carry no time).
     * ``file_start``: ``start_filename``; ``file_end``: the file of the patch's last ping
       (``end_filename``, or ``start_filename`` when ``end_id_in_file == 0``, see
@@ -358,6 +360,7 @@ def build_submaps_from_dotson(
                     time_end=float("nan"),
                     file_start=patch.start_filename,
                     file_end=patch.last_filename,
+                    terrain=terrain,
                 )
                 prev = patch
             split_info[s] = {

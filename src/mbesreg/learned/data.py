@@ -142,8 +142,9 @@ class ZarrPairs:
 class SubmapPairs:
     """Training pairs drawn afresh each epoch from the submaps of one split.
 
-    The pairs are those of the pairs stage (source = submap i, reference = submap i + k for
-    each level's index step k), but every (pair, level, epoch) gets its own random streams
+    The pairs are those of the pairs stage (source = submap i, reference = submap i + k in
+    the same block for each level's index step k, :func:`mbesreg.pairs.pair_index`), but
+    every (pair, level, epoch) gets its own random streams
     (:class:`mbesreg.pairs.PairStreams` with ``draw = (epoch, k)``), so crop, yaw,
     translation, resampling and jitter differ between epochs while following the
     protocol's distributions (``pair_cfg``). The benchmark's own pairs carry no draw key,
@@ -159,7 +160,7 @@ class SubmapPairs:
         overlaps: Sequence[float],
         pair_cfg=None,
     ):
-        from mbesreg.pairs import PairConfig, index_step, pair_centroid, submap_points
+        from mbesreg.pairs import PairConfig, index_step, pair_centroid, pair_index, submap_points
         from mbesreg.submaps import open_submaps
 
         self.submaps_dir = Path(submaps_dir)
@@ -168,11 +169,10 @@ class SubmapPairs:
         self.cfg = pair_cfg or PairConfig()
         store = open_submaps(self.submaps_dir)
         man = store.manifest.set_index("submap_id")
-        ids = [int(v) for v in store.split_ids(split)]
         self._items: list[tuple[int, int, int, int]] = []  # (index, k, src id, ref id)
         for r in self.overlaps:
             k = index_step(r)
-            self._items += [(i, k, ids[i], ids[i + k]) for i in range(len(ids) - k)]
+            self._items += [(i, k, s, t) for i, s, t in pair_index(store.manifest, split, r)]
         used = sorted({s for _, _, s, _ in self._items} | {t for _, _, _, t in self._items})
         self._points = {j: submap_points(store, man, j) for j in used}
         self._centroid = {(s, t): pair_centroid(man, s, t) for _, _, s, t in self._items}

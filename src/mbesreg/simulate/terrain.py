@@ -1,11 +1,15 @@
 """Seafloor models for the survey simulator.
 
+:class:`TiledTerrain` is the machinery every procedural seafloor shares: heights on a global
+lattice (0.5 m by default) generated in fixed tiles, so every tile is a pure function of
+(seed, tile index) and neighbouring tiles agree; between lattice nodes heights are bilinear.
+The presets built on it are :class:`ProceduralTerrain` (``glacial``, below) and those of
+:mod:`mbesreg.simulate.presets` (``sediment_plain``, ``sand_waves``, ``rocky``, ``canyon``).
+
 :class:`ProceduralTerrain` is a stand-in for the seafloor in front of the Dotson ice shelf:
 a base depth with a regional slope, spectral (fBm) roughness, mega-scale glacial lineations
 (long parallel ridges along an ice-flow direction), curvilinear iceberg ploughmarks with
-berms, a few escarpments and scattered mounds. It is evaluated on a global 0.5 m lattice in
-fixed tiles, so every tile is a pure function of (seed, tile index) and neighbouring tiles
-agree; between lattice nodes heights are bilinear.
+berms, a few escarpments and scattered mounds.
 
 :class:`GridTerrain` samples a real gridded surface instead (a BAG file); its no-data cells
 are not surveyable (a beam that lands there has no return).
@@ -24,19 +28,41 @@ from scipy.spatial import cKDTree
 
 from .noise import fbm, gradient_noise
 
-__all__ = ["GridTerrain", "ProceduralTerrain", "TerrainConfig", "load_bag"]
+__all__ = [
+    "GridTerrain",
+    "Mounds",
+    "ProceduralTerrain",
+    "SeafloorConfig",
+    "TerrainConfig",
+    "TiledTerrain",
+    "curve_points",
+    "load_bag",
+]
 
 
 @dataclass(frozen=True)
-class TerrainConfig:
-    """Parameters of the procedural seafloor (lengths in metres, angles in degrees)."""
+class SeafloorConfig:
+    """What every procedural seafloor has: its lattice, a base elevation and a regional
+    slope (deepening towards ``slope_azimuth_deg``, clockwise from north), fBm roughness
+    (:meth:`TiledTerrain._add_fbm`) and its tiles (lengths in metres)."""
 
     resolution_m: float = 0.5
     base_elevation_m: float = -850.0
-    slope_percent: float = 6.0
+    slope_percent: float = 0.5
     slope_azimuth_deg: float = 200.0
-    roughness_amplitude_m: float = 20.0
+    roughness_amplitude_m: float = 1.0
     roughness_wavelength_max_m: float = 2000.0
+    roughness_wavelength_min_m: float = 4.0
+    roughness_hurst: float = 1.0
+    tile_size_m: float = 256.0
+
+
+@dataclass(frozen=True)
+class TerrainConfig(SeafloorConfig):
+    """Parameters of the ``glacial`` seafloor (lengths in metres, angles in degrees)."""
+
+    slope_percent: float = 6.0
+    roughness_amplitude_m: float = 20.0
     roughness_wavelength_min_m: float = 2.0
     roughness_hurst: float = 0.7
     msgl_amplitude_m: float = 4.0
@@ -50,11 +76,15 @@ class TerrainConfig:
     mounds_per_km2: float = 60.0
     mound_height_m: tuple[float, float] = (1.0, 4.0)
     mound_radius_m: tuple[float, float] = (3.0, 12.0)
-    tile_size_m: float = 256.0
 
 
-def _curve_points(rng, bounds, n_curves, length_range, step_m, heading_mean, heading_spread):
-    """Random smooth curvilinear paths: (points (M, 2), curve id (M,), arclength (M,))."""
+def curve_points(rng, bounds, n_curves, length_range, step_m, heading_mean, heading_spread):
+    """Random smooth curvilinear paths, sampled every ``step_m``.
+
+    Returns ``(points (M, 2), curve id (M,), arclength (M,), unit tangent (M, 2))``;
+    ``heading_mean`` is an ENU angle (radians from +x, counter-clockwise), each curve's
+    initial heading drawn within ``heading_spread`` of it.
+    """
     x0, x1, y0, y1 = bounds
     pts, ids, arcs, tangents = [], [], [], []
     for k in range(n_curves):
@@ -77,57 +107,75 @@ def _curve_points(rng, bounds, n_curves, length_range, step_m, heading_mean, hea
     return np.concatenate(pts), np.concatenate(ids), np.concatenate(arcs), np.concatenate(tangents)
 
 
-class ProceduralTerrain:
-    """The procedural seafloor, deterministic from ``seed``.
+class Mounds:
+    """Scattered Gaussian mounds (or boulders): ``h exp(-(d / r)^2)`` around random centres.
 
-    ``bounds`` (x_min, x_max, y_min, y_max, local metres) is the area in which discrete
-    landforms (ploughmarks, escarpments, mounds) are placed; the continuous components
-    extend everywhere.
+    ``per_km2`` centres are drawn uniformly over ``bounds`` (a Poisson count), each with a
+    height in ``height_m`` and a radius in ``radius_m`` (uniform ranges).
     """
 
-    def __init__(self, config: TerrainConfig, seed: int, bounds: tuple[float, float, float, float]):
+    def __init__(self, rng, bounds, per_km2: float, height_m, radius_m):
+        x0, x1, y0, y1 = bounds
+        area_km2 = (x1 - x0) * (y1 - y0) / 1e6
+        n = rng.poisson(per_km2 * area_km2)
+        self.xy = np.stack([rng.uniform(x0, x1, n), rng.uniform(y0, y1, n)], axis=1)
+        self.tree = cKDTree(self.xy) if n else None
+        self.h = rng.uniform(*height_m, size=max(n, 1))
+        self.r = rng.uniform(*radius_m, size=max(n, 1))
+
+    def on_nodes(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Summed mound heights (m) at the nodes ``x``, ``y`` (any shape; zeros if none)."""
+        h = self.heights(np.stack([x.ravel(), y.ravel()], axis=1))
+        return np.zeros(x.shape) if h is None else h.reshape(x.shape)
+
+    def heights(self, q: np.ndarray) -> np.ndarray | None:
+        """Summed mound heights (m) at the points ``q`` (M, 2); None when there are none."""
+        if self.tree is None:
+            return None
+        # the few nearest mounds of each node (they are sparse: k = 4 is plenty)
+        k = min(4, len(self.xy))
+        d, i = self.tree.query(q, k=k, distance_upper_bound=3.0 * self.r.max())
+        d = d.reshape(len(q), k)
+        i = i.reshape(len(q), k)
+        ok = np.isfinite(d)
+        j = np.where(ok, i, 0)
+        bump = self.h[j] * np.exp(-((d / self.r[j]) ** 2))
+        return np.where(ok, bump, 0.0).sum(axis=1)
+
+
+class TiledTerrain:
+    """A procedural seafloor on a global lattice, generated and cached in fixed tiles.
+
+    Subclasses set ``config`` (with ``resolution_m`` and ``tile_size_m``) and ``seed`` and
+    implement ``_surface(xs, ys)``: the elevation (m) on the lattice ``xs`` x ``ys``.
+    """
+
+    config: SeafloorConfig
+    seed: int
+
+    def _init_tiles(self) -> None:
+        self._tiles: OrderedDict[tuple[int, int], np.ndarray] = OrderedDict()
+        self._max_tiles = 64
+
+    def _setup(self, config: SeafloorConfig, seed: int, bounds, margin_m: float) -> None:
+        """Keep the parameters and the seed; ``bounds`` widened by ``margin_m``."""
         self.config = config
         self.seed = int(seed)
         x0, x1, y0, y1 = bounds
-        margin = 500.0
-        self.bounds = (x0 - margin, x1 + margin, y0 - margin, y1 + margin)
-        area_km2 = (self.bounds[1] - self.bounds[0]) * (self.bounds[3] - self.bounds[2]) / 1e6
-        rng = np.random.default_rng([self.seed, 0x7E44A1])
-        c = config
-        # iceberg ploughmarks: curvilinear furrows with berms, mostly along one drift direction
-        n_pm = rng.poisson(c.ploughmarks_per_km2 * area_km2)
-        p, ids, arc, tan = _curve_points(
-            rng, self.bounds, n_pm, (400.0, 3000.0), 4.0, np.radians(c.msgl_azimuth_deg + 60), 1.2
-        )
-        self._pm_tree = cKDTree(p) if len(p) else None
-        self._pm_id = ids
-        self._pm_arc = arc
-        self._pm_width = rng.uniform(*c.ploughmark_width_m, size=max(n_pm, 1))
-        self._pm_depth = rng.uniform(*c.ploughmark_depth_m, size=max(n_pm, 1))
-        self._pm_phase = rng.uniform(0, 2 * np.pi, size=max(n_pm, 1))
-        # escarpments: smooth steps across curved lines, fading away from the line
-        n_es = rng.poisson(c.escarpments_per_km2 * area_km2)
-        p, ids, _, tan = _curve_points(rng, self.bounds, n_es, (300.0, 1500.0), 5.0, 0.0, np.pi)
-        self._es_tree = cKDTree(p) if len(p) else None
-        self._es_pts = p
-        self._es_tan = tan
-        self._es_id = ids
-        self._es_height = rng.uniform(*c.escarpment_height_m, size=max(n_es, 1))
-        self._es_width = rng.uniform(3.0, 12.0, size=max(n_es, 1))
-        # mounds and boulders
-        n_mo = rng.poisson(c.mounds_per_km2 * area_km2)
-        self._mo_xy = np.stack(
-            [
-                rng.uniform(self.bounds[0], self.bounds[1], n_mo),
-                rng.uniform(self.bounds[2], self.bounds[3], n_mo),
-            ],
-            axis=1,
-        )
-        self._mo_tree = cKDTree(self._mo_xy) if n_mo else None
-        self._mo_h = rng.uniform(*c.mound_height_m, size=max(n_mo, 1))
-        self._mo_r = rng.uniform(*c.mound_radius_m, size=max(n_mo, 1))
-        self._tiles: OrderedDict[tuple[int, int], np.ndarray] = OrderedDict()
-        self._max_tiles = 64
+        self.bounds = (x0 - margin_m, x1 + margin_m, y0 - margin_m, y1 + margin_m)
+        self._init_tiles()
+
+    def _base(self, xs: np.ndarray, ys: np.ndarray, seed_offset: int) -> np.ndarray:
+        """The regional slope plus the fBm roughness of :class:`SeafloorConfig`'s keys
+        (roughness octaves seeded from ``seed + seed_offset``)."""
+        c = self.config
+        z = self._slope_plane(xs, ys, c.base_elevation_m, c.slope_percent, c.slope_azimuth_deg)
+        return self._add_fbm(z, xs, ys, c.roughness_amplitude_m, c.roughness_wavelength_max_m,
+                             c.roughness_wavelength_min_m, c.roughness_hurst,
+                             self.seed + seed_offset)  # fmt: skip
+
+    def _surface(self, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:  # pragma: no cover
+        raise NotImplementedError
 
     # -- components, each evaluated on a globally aligned lattice of its own spacing ---------
     @staticmethod
@@ -160,31 +208,139 @@ class ProceduralTerrain:
         c11 = coarse[np.ix_(ia + 1, ja + 1)]
         return (c00 * (1 - u) + c10 * u) * (1 - v) + (c01 * (1 - u) + c11 * u) * v
 
-    def _surface(self, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
-        """Elevation (m) on the lattice xs x ys (1-D node coordinates, local metres)."""
-        c = self.config
-        res = xs[1] - xs[0]
-        az = np.radians(c.slope_azimuth_deg)
-        # regional slope: the seafloor deepens towards slope_azimuth (clockwise from north)
+    def _slope_plane(self, xs, ys, base_m: float, slope_percent: float, azimuth_deg: float):
+        """``base_m`` deepening by ``slope_percent`` towards ``azimuth_deg`` (from north)."""
+        az = np.radians(azimuth_deg)
         X, Y = np.meshgrid(xs, ys, indexing="ij")
-        z = c.base_elevation_m - c.slope_percent / 100.0 * (np.sin(az) * X + np.cos(az) * Y)
-        # fBm roughness, octave by octave, each on a lattice of an eighth of its wavelength
-        lam = float(c.roughness_wavelength_max_m)
-        amp = c.roughness_amplitude_m
-        gain = 2.0 ** (-c.roughness_hurst)
+        return base_m - slope_percent / 100.0 * (np.sin(az) * X + np.cos(az) * Y)
+
+    def _add_fbm(self, z, xs, ys, amplitude_m, wavelength_max_m, wavelength_min_m, hurst, seed):
+        """Add fBm roughness to ``z`` in place, octave by octave from the longest wavelength.
+
+        Each octave is gradient noise on a lattice of an eighth of its wavelength (seed
+        ``seed + 7919 octave``, rotated by the golden angle so lattice artefacts do not line
+        up), its amplitude ``amplitude_m 2^(-hurst octave)``.
+        """
+        res = xs[1] - xs[0]
+        lam = float(wavelength_max_m)
+        amp = amplitude_m
+        gain = 2.0 ** (-hurst)
         octave = 0
-        while lam >= c.roughness_wavelength_min_m:
-            seed = self.seed + 1 + 7919 * octave
-            ang = 2.39996323 * octave  # the golden angle: lattice artefacts do not line up
+        while lam >= wavelength_min_m:
+            oseed = seed + 7919 * octave
+            ang = 2.39996323 * octave  # the golden angle
             ca, sa = np.cos(ang), np.sin(ang)
 
-            def octave_fn(x, y, lam=lam, seed=seed, ca=ca, sa=sa):
+            def octave_fn(x, y, lam=lam, seed=oseed, ca=ca, sa=sa):
                 return gradient_noise((ca * x - sa * y) / lam, (sa * x + ca * y) / lam, seed)
 
             z += amp * self._on_lattice(octave_fn, xs, ys, max(res, lam / 8.0))
             lam *= 0.5
             amp *= gain
             octave += 1
+        return z
+
+    # -- the lattice ---------------------------------------------------------------------------
+    def _tile(self, tx: int, ty: int) -> np.ndarray:
+        key = (tx, ty)
+        if key in self._tiles:
+            self._tiles.move_to_end(key)
+            return self._tiles[key]
+        c = self.config
+        n = round(c.tile_size_m / c.resolution_m)
+        xs = (tx * n + np.arange(n + 1)) * c.resolution_m
+        ys = (ty * n + np.arange(n + 1)) * c.resolution_m
+        t = self._surface(xs, ys).astype(np.float32)
+        self._tiles[key] = t
+        if len(self._tiles) > self._max_tiles:
+            self._tiles.popitem(last=False)
+        return t
+
+    def grid(self, x_min: float, x_max: float, y_min: float, y_max: float):
+        """The lattice over a box: ``(x0, y0, res, Z)`` with Z[i, j] at (x0 + i res, y0 + j res)."""
+        c = self.config
+        res = c.resolution_m
+        n = round(c.tile_size_m / res)
+        i0 = int(np.floor(x_min / res)) - 1
+        i1 = int(np.ceil(x_max / res)) + 1
+        j0 = int(np.floor(y_min / res)) - 1
+        j1 = int(np.ceil(y_max / res)) + 1
+        Z = np.empty((i1 - i0 + 1, j1 - j0 + 1), dtype=np.float32)
+        for tx in range(i0 // n, i1 // n + 1):
+            for ty in range(j0 // n, j1 // n + 1):
+                tile = self._tile(tx, ty)
+                a0, a1 = max(i0, tx * n), min(i1, tx * n + n)
+                b0, b1 = max(j0, ty * n), min(j1, ty * n + n)
+                if a0 > a1 or b0 > b1:
+                    continue
+                Z[a0 - i0 : a1 - i0 + 1, b0 - j0 : b1 - j0 + 1] = tile[
+                    a0 - tx * n : a1 - tx * n + 1, b0 - ty * n : b1 - ty * n + 1
+                ]
+        return i0 * res, j0 * res, res, Z
+
+    def height(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Elevation (m) at arbitrary points, bilinear between lattice nodes."""
+        x = np.asarray(x, dtype=np.float64)
+        y = np.asarray(y, dtype=np.float64)
+        if x.size == 0:
+            return np.zeros(x.shape)
+        g = self.grid(float(x.min()), float(x.max()), float(y.min()), float(y.max()))
+        return bilinear(g, x, y)
+
+
+class ProceduralTerrain(TiledTerrain):
+    """The ``glacial`` seafloor, deterministic from ``seed``.
+
+    Physical analogue: the glaciated inner shelf in front of the Dotson ice shelf (Amundsen
+    Sea): a sediment-draped floor at ~850 m depth with mega-scale glacial lineations left by
+    fast ice flow, iceberg ploughmarks, small escarpments and mounds.
+
+    ``bounds`` (x_min, x_max, y_min, y_max, local metres) is the area in which discrete
+    landforms (ploughmarks, escarpments, mounds) are placed; the continuous components
+    extend everywhere.
+    """
+
+    def __init__(self, config: TerrainConfig, seed: int, bounds: tuple[float, float, float, float]):
+        self.config = config
+        self.seed = int(seed)
+        x0, x1, y0, y1 = bounds
+        margin = 500.0
+        self.bounds = (x0 - margin, x1 + margin, y0 - margin, y1 + margin)
+        area_km2 = (self.bounds[1] - self.bounds[0]) * (self.bounds[3] - self.bounds[2]) / 1e6
+        rng = np.random.default_rng([self.seed, 0x7E44A1])
+        c = config
+        # iceberg ploughmarks: curvilinear furrows with berms, mostly along one drift direction
+        n_pm = rng.poisson(c.ploughmarks_per_km2 * area_km2)
+        p, ids, arc, tan = curve_points(
+            rng, self.bounds, n_pm, (400.0, 3000.0), 4.0, np.radians(c.msgl_azimuth_deg + 60), 1.2
+        )
+        self._pm_tree = cKDTree(p) if len(p) else None
+        self._pm_id = ids
+        self._pm_arc = arc
+        self._pm_width = rng.uniform(*c.ploughmark_width_m, size=max(n_pm, 1))
+        self._pm_depth = rng.uniform(*c.ploughmark_depth_m, size=max(n_pm, 1))
+        self._pm_phase = rng.uniform(0, 2 * np.pi, size=max(n_pm, 1))
+        # escarpments: smooth steps across curved lines, fading away from the line
+        n_es = rng.poisson(c.escarpments_per_km2 * area_km2)
+        p, ids, _, tan = curve_points(rng, self.bounds, n_es, (300.0, 1500.0), 5.0, 0.0, np.pi)
+        self._es_tree = cKDTree(p) if len(p) else None
+        self._es_pts = p
+        self._es_tan = tan
+        self._es_id = ids
+        self._es_height = rng.uniform(*c.escarpment_height_m, size=max(n_es, 1))
+        self._es_width = rng.uniform(3.0, 12.0, size=max(n_es, 1))
+        # mounds and boulders
+        self._mounds = Mounds(
+            rng, self.bounds, c.mounds_per_km2, c.mound_height_m, c.mound_radius_m
+        )
+        self._init_tiles()
+
+    def _surface(self, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
+        """Elevation (m) on the lattice xs x ys (1-D node coordinates, local metres)."""
+        c = self.config
+        res = xs[1] - xs[0]
+        # regional slope (deepening towards slope_azimuth, clockwise from north) and fBm
+        z = self._base(xs, ys, 1)
         if c.msgl_amplitude_m > 0:
             z += c.msgl_amplitude_m * self._on_lattice(self._msgl, xs, ys, max(res, 2.0))
         z += self._on_lattice(self._landforms, xs, ys, max(res, 1.0))
@@ -230,64 +386,10 @@ class ProceduralTerrain:
             side = self._es_tan[j, 0] * rel[:, 1] - self._es_tan[j, 1] * rel[:, 0]
             fade = np.exp(-((d[ok] / 250.0) ** 2))
             z[ok] += 0.5 * self._es_height[k] * np.tanh(side / self._es_width[k]) * fade
-        if self._mo_tree is not None:
-            # the few nearest mounds of each node (they are sparse: k = 4 is plenty)
-            k = min(4, len(self._mo_xy))
-            d, i = self._mo_tree.query(q, k=k, distance_upper_bound=3.0 * self._mo_r.max())
-            d = d.reshape(len(q), k)
-            i = i.reshape(len(q), k)
-            ok = np.isfinite(d)
-            j = np.where(ok, i, 0)
-            bump = self._mo_h[j] * np.exp(-((d / self._mo_r[j]) ** 2))
-            z += np.where(ok, bump, 0.0).sum(axis=1)
+        mounds = self._mounds.heights(q)
+        if mounds is not None:
+            z += mounds
         return z.reshape(x.shape)
-
-    # -- the 0.5 m lattice ---------------------------------------------------------------------
-    def _tile(self, tx: int, ty: int) -> np.ndarray:
-        key = (tx, ty)
-        if key in self._tiles:
-            self._tiles.move_to_end(key)
-            return self._tiles[key]
-        c = self.config
-        n = round(c.tile_size_m / c.resolution_m)
-        xs = (tx * n + np.arange(n + 1)) * c.resolution_m
-        ys = (ty * n + np.arange(n + 1)) * c.resolution_m
-        t = self._surface(xs, ys).astype(np.float32)
-        self._tiles[key] = t
-        if len(self._tiles) > self._max_tiles:
-            self._tiles.popitem(last=False)
-        return t
-
-    def grid(self, x_min: float, x_max: float, y_min: float, y_max: float):
-        """The lattice over a box: ``(x0, y0, res, Z)`` with Z[i, j] at (x0 + i res, y0 + j res)."""
-        c = self.config
-        res = c.resolution_m
-        n = round(c.tile_size_m / res)
-        i0 = int(np.floor(x_min / res)) - 1
-        i1 = int(np.ceil(x_max / res)) + 1
-        j0 = int(np.floor(y_min / res)) - 1
-        j1 = int(np.ceil(y_max / res)) + 1
-        Z = np.empty((i1 - i0 + 1, j1 - j0 + 1), dtype=np.float32)
-        for tx in range(i0 // n, i1 // n + 1):
-            for ty in range(j0 // n, j1 // n + 1):
-                tile = self._tile(tx, ty)
-                a0, a1 = max(i0, tx * n), min(i1, tx * n + n)
-                b0, b1 = max(j0, ty * n), min(j1, ty * n + n)
-                if a0 > a1 or b0 > b1:
-                    continue
-                Z[a0 - i0 : a1 - i0 + 1, b0 - j0 : b1 - j0 + 1] = tile[
-                    a0 - tx * n : a1 - tx * n + 1, b0 - ty * n : b1 - ty * n + 1
-                ]
-        return i0 * res, j0 * res, res, Z
-
-    def height(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """Elevation (m) at arbitrary points, bilinear between 0.5 m lattice nodes."""
-        x = np.asarray(x, dtype=np.float64)
-        y = np.asarray(y, dtype=np.float64)
-        if x.size == 0:
-            return np.zeros(x.shape)
-        g = self.grid(float(x.min()), float(x.max()), float(y.min()), float(y.max()))
-        return bilinear(g, x, y)
 
 
 def bilinear(grid, x: np.ndarray, y: np.ndarray) -> np.ndarray:
