@@ -27,14 +27,17 @@ survey:
 
 # --- the survey simulator (survey.source: simulator) ----------------------------------------
 # A stand-in for the DotsonEast mission: a Hugin-like AUV at 2 m/s, 100 m above a glacial
-# seafloor at ~850 m depth, an EM2040-like 400-beam, 120-degree sonar at 2.5 Hz. Three blocks
-# kept physically apart (as in the paper), surveyed in the order train, test, val. The
-# submap count of a block is ceil((n_pings - 99) / 20).
+# seafloor at ~850 m depth, an EM2040-like 400-beam, 120-degree sonar at 2.5 Hz. Blocks kept
+# physically apart (as in the paper), surveyed in the order train, test, val; a block is
+# named after its split or <split>-<label>, so a split may hold several (in name order).
+# The submap count of a block is ceil((n_pings - 99) / 20); pairs never join two blocks.
 simulator:
   # Everything random in the simulation derives from this seed.
   seed: 0
-  # procedural (the built-in seafloor) or bag (a real gridded surface: bag_path).
-  terrain: procedural
+  # The seafloor of every block without its own `terrain`: a preset (glacial,
+  # sediment_plain, sand_waves, rocky, canyon: config/README.md) or bag (a real gridded
+  # surface: bag_path). `procedural` is glacial's older name.
+  terrain: glacial
   bag_path: null
   # Local survey coordinates are offset by this origin into the projected CRS (UTM 12S,
   # where the Dotson ice shelf lies).
@@ -50,14 +53,25 @@ simulator:
     # 700 pings -> 31 submaps -> 118 training pairs (levels 0.4-1.0)
     train: {n_pings: 700, origin_m: [0.0, 0.0], heading_deg: 90.0, line_length_m: 400.0,
             line_spacing_m: 250.0}
-    # 280 pings -> 10 submaps -> 40 test pairs over the five levels (6, 7, 8, 9, 10)
-    test: {n_pings: 280, origin_m: [0.0, 1500.0], heading_deg: 90.0, line_length_m: 600.0,
+    # The test split: two 160 m stretches of two lines, one heading east, one heading north
+    # 500 m away, each 200 pings -> 6 submaps -> 20 pairs; 40 test pairs over the five
+    # levels (4, 6, 8, 10, 12), none across the two blocks.
+    test: {n_pings: 200, origin_m: [0.0, 1500.0], heading_deg: 90.0, line_length_m: 600.0,
            line_spacing_m: 250.0}
-    # 200 pings -> 6 submaps -> 18 validation pairs (model selection of learned methods)
+    test-north: {n_pings: 200, origin_m: [700.0, 1000.0], heading_deg: 0.0,
+                 line_length_m: 600.0, line_spacing_m: 250.0, transit_s: 300.0}
+    # 200 pings -> 6 submaps -> 18 validation pairs (model selection of learned methods).
+    # transit_s 252.4 keeps its first ping at start_time + 1591.2 s, where a single 280-ping
+    # test block put it: its pings (times, attitude, soundings) stay the same.
     val: {n_pings: 200, origin_m: [1200.0, 1500.0], heading_deg: 90.0, line_length_m: 600.0,
-          line_spacing_m: 250.0}
-  # Seafloor, vehicle and sonar parameters: see config/README.md (defaults in the schema).
+          line_spacing_m: 250.0, transit_s: 252.4}
+  # Seafloor presets' parameters (procedural: the glacial preset's), vehicle and sonar
+  # parameters: see config/README.md (defaults in the schema).
   procedural: {}
+  sediment_plain: {}
+  sand_waves: {}
+  rocky: {}
+  canyon: {}
   vehicle: {}
   sonar: {}
 
@@ -86,6 +100,10 @@ pairs:
   # Jitter on both clouds: Gaussian sigma per axis (m), clipped.
   jitter_sigma_m: [0.5, 0.5, 0.2]
   jitter_clip_m: [2.5, 2.5, 1.0]
+  # Registrability of each pair (pairs.parquet, defined in docs/seafloors.md): from a height
+  # map of 2 m cells over the true overlap, smoothed by a 2 m Gaussian.
+  registrability_cell_m: 2.0
+  registrability_smoothing_m: 2.0
 
 # --- running the methods ---------------------------------------------------------------------
 benchmark:
@@ -116,7 +134,7 @@ metrics:
 # --- figures ---------------------------------------------------------------------------------
 figures:
   # The pair shown in the example-pair figure.
-  example_pair: {split: test, overlap: 0.6, index: 4}
+  example_pair: {split: test, overlap: 0.6, index: 7}
   # Points per cloud in the t-SNE panels, and the seed of that subset and of t-SNE.
   tsne_points: 1500
   seed: 0

@@ -16,6 +16,8 @@ survey:
   format: xtf
   files: ["../shared/real-mbes/R2Sonic2026_150708_0001.xtf"]
   splits: {test: "*"}
+  # the terrain name every pair carries (pairs.parquet's terrain column)
+  terrain: sfbay
 
 submaps:
   pings_per_submap: 100
@@ -34,6 +36,9 @@ pairs:
   # 0.1 x the paper's jitter
   jitter_sigma_m: [0.05, 0.05, 0.02]
   jitter_clip_m: [0.25, 0.25, 0.1]
+  # 0.1 x the default 2 m cells and 2 m smoothing of the registrability's height map
+  registrability_cell_m: 0.2
+  registrability_smoothing_m: 0.2
 
 benchmark:
   splits: [test]

@@ -19,6 +19,7 @@ from mbesreg.config import (
     validate_schema,
 )
 from mbesreg.pairs import PairConfig
+from mbesreg.simulate.presets import PRESETS
 from mbesreg.simulate.sonar import SonarConfig
 from mbesreg.simulate.terrain import TerrainConfig
 from mbesreg.simulate.vehicle import VehicleConfig
@@ -120,10 +121,41 @@ def test_unknown_adapter_is_named():
 
 
 def test_survey_too_short_is_rejected():
-    raw = _raw()
+    raw = _raw(TINY)
     raw["simulator"]["blocks"]["test"]["n_pings"] = 150
     with pytest.raises(ConfigError, match=r"blocks\.test\.n_pings: 150 pings give 3 submaps"):
         check_config(validate_schema(raw))
+
+
+def test_blocks_of_a_split_are_checked_together():
+    raw = _raw()  # the default's test split: blocks test and test-north
+    assert sorted(raw["simulator"]["blocks"]) == ["test", "test-north", "train", "val"]
+    raw["simulator"]["blocks"]["test"]["n_pings"] = 150  # 3 submaps: too few for 0.2 alone
+    check_config(validate_schema(raw))  # test-north still pairs submaps 4 apart
+    raw["simulator"]["blocks"]["test-north"]["n_pings"] = 150
+    with pytest.raises(ConfigError, match=r"no block of split test has more than 4 submaps "
+                                          r"\(test 3, test-north 3\)"):  # fmt: skip
+        check_config(validate_schema(raw))
+    raw["simulator"]["blocks"]["test-north"]["n_pings"] = 90
+    with pytest.raises(ConfigError, match=r"test-north\.n_pings: 90 pings, fewer than one"):
+        check_config(validate_schema(raw))
+
+
+def test_block_names_and_terrains_are_checked():
+    raw = _raw(TINY)
+    raw["simulator"]["blocks"]["tset-plain"] = {"n_pings": 200}
+    with pytest.raises(ConfigError, match="tset-plain"):
+        validate_schema(raw)
+    raw = _raw(TINY)
+    raw["simulator"]["blocks"]["test-plain"] = {"n_pings": 200, "terrain": "lava"}
+    with pytest.raises(ConfigError, match="lava"):
+        validate_schema(raw)
+    raw["simulator"]["blocks"]["test-plain"]["terrain"] = "bag"
+    with pytest.raises(ConfigError, match=r"simulator\.bag_path: block test-plain .* bag"):
+        check_config(validate_schema(raw))
+    raw["simulator"]["blocks"]["test-plain"]["terrain"] = "sediment_plain"
+    cfg = check_config(validate_schema(raw))
+    assert cfg["simulator"]["terrain"] == "glacial"  # the default of the other blocks
 
 
 def test_split_without_pings_is_rejected():
@@ -176,6 +208,7 @@ def test_learned_method_checks():
         ("procedural", TerrainConfig),
         ("vehicle", VehicleConfig),
         ("sonar", SonarConfig),
+        *((name, cls) for name, (cls, _) in PRESETS.items()),
     ],
 )
 def test_schema_defaults_match_the_simulator(section, cls):
