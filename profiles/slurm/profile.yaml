@@ -81,7 +81,10 @@ set-resources:
     runtime: 10
   # One shard (benchmark.shard_size pairs, default 20). Peak 602 MB for the classical
   # methods at paper scale (fpfh_4dof), 1788 MB for the learned ones (full-profile DGR
-  # inference on the CPU): the learned methods' shards read a model (input.model).
+  # inference on the CPU): the learned methods' shards read a model (input.model). A
+  # bundle's memory is its largest job's, and its job step also holds Snakemake's own
+  # process (about 0.45 GB): a bundle of two fpfh shards of the tiny config reached
+  # 1.06 GB in the step, so the classical shards ask for 1500 MB.
   # Runtime: typical paper-scale shards take 2-4 min (gicp: 20 x 9.5 s median); a pair
   # that runs past benchmark.pair_timeout_s (default 300 s) is killed, so 60 min holds 11
   # timeouts in one shard, and the retry (attempt 2) gets 120 min, above the worst case of
@@ -89,7 +92,7 @@ set-resources:
   # on CPU nodes (learned inference with benchmark.device auto then runs on the CPU); for
   # GPU inference see the README.
   predict_shard:
-    mem_mb: "2500 if hasattr(input, 'model') else 1000"
+    mem_mb: "2500 if hasattr(input, 'model') else 1500"
     runtime: "60 * attempt"
     gpu: 0
   # 390 MB at paper scale (one method, all five levels, 4720 pairs; ~2 min)
