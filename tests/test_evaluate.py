@@ -61,6 +61,12 @@ def test_minimal_parquet_scores_like_the_tables(pairs_folder, tmp_path):
     assert row["success_rate"] == pytest.approx(2 / 3)  # identity: the protocol's failure
     assert row["recall_all"] == pytest.approx(1 / 3)
     assert np.isnan(row["fmr"])  # no correspondences given
+    # the summary row's intervals too (no src_submap here: each pair its own cluster)
+    assert row["terrain"] == "all"
+    assert row["recall_all_ci_low"] == 0.0
+    # a resample's recalled count is Binomial(3, 1/3): 2 and 3 at mid-probabilities 23/27
+    # and 53/54; 0.975 lies 0.95 of the way -> 2/3 + 0.95 / 3, above Wilson's 0.7923
+    assert row["recall_all_ci_high"] == pytest.approx(2 / 3 + 0.95 / 3)
 
 
 def test_csv_with_matrix_columns(pairs_folder, tmp_path):

@@ -12,7 +12,9 @@ from mbesreg.metrics import feature_sweep_columns, metric_columns, summary_colum
 from mbesreg.tables import (
     SummaryEntry,
     build_summary,
+    pair_clusters,
     read_summary,
+    select_terrain,
     summarize_entry,
     summary_table,
     summary_table_columns,
@@ -207,12 +209,21 @@ def test_markdown_table():
     }
     assert len({len(line) for line in lines}) == 1  # padded columns
     gicp = [c.strip() for c in lines[2 + 1].strip("|").split("|")]  # gicp at r = 0.6
-    assert gicp[:7] == ["gicp", "30", "4", "75.0", "66.7", "50.0", "2.00"]
+    assert gicp[:3] == ["gicp", "30", "4"]
+    # value [low, high]: 3 of 4 pairs successful, each pair its own cluster. A resample's
+    # count is Binomial(4, 3/4): P = 1, 12, 54, 108, 81 (/256) for 0..4, at mid-probabilities
+    # 0.5, 7, 40, 121, 215.5 (/256); the 2.5 % point lies 0.9077 of the way from 0 to 0.25
+    # (0.2269), the 97.5 % point above the last (1.0); Wilson's [0.3006, 0.9544] is inside.
+    assert gicp[3] == "75.0 [22.7, 100.0]"
+    assert [c.split(" [")[0] for c in gicp[4:7]] == ["66.7", "50.0", "2.00"]
     assert gicp[header.index("FMR (%)")] == "–"
-    assert gicp[header.index("Runtime (s)")] == "0.250"
+    assert gicp[header.index("Runtime (s)")] == "0.250"  # the median has no interval
     fpfh = [c.strip() for c in lines[2 + 5].strip("|").split("|")]  # fpfh at r = 0.2
     assert fpfh[0] == "fpfh"
-    assert fpfh[header.index("FMR (%)")] == "75.0"
+    assert fpfh[header.index("FMR (%)")] == "75.0 [22.7, 100.0]"
+    # all 4 successful: the bootstrap collapses to [1, 1], Wilson gives 4 / (4 + 1.96^2)
+    assert fpfh[header.index("Success (%)")] == "100.0 [51.0, 100.0]"
+    assert "Terrain" not in header  # one terrain
     gt = [c.strip() for c in lines[2 + 9].strip("|").split("|")]
     assert gt[0] == "gt"
     assert gt[header.index("Runtime (s)")] == "<0.001"
@@ -241,7 +252,7 @@ def test_latex_table():
     body = [line for line in lines if line.endswith("\\\\")][1:]
     assert len(body) == len(df)
     assert tex.count("\\addlinespace") == len(METHODS) - 1
-    assert body[0].startswith("GICP & 50 & 4 & 100.0")
+    assert body[0].startswith("GICP & 50 & 4 & 100.0 [51.0, 100.0] & ")
     assert any(line.startswith("my\\_method & ") for line in body)
     assert any(line.startswith("Null (identity) & ") for line in body)
     assert "--" in body[0]  # gicp has no FMR
@@ -285,3 +296,102 @@ def test_pivot_markdown():
         "| `a` | 100 | 25 |",
         "| `b` | 50 | – |",
     ]
+
+
+# ---------------------------------------------------------------------------------------------
+# Terrains and the intervals' clusters (pairs.parquet's src_submap and terrain)
+
+
+def _level(n: int, recalled: list[bool], consistency: list[float] | None = None):
+    met = _metrics("test", 0.6, [True] * n, recalled, [1.0] * n, [2.0] * n)
+    if consistency is not None:
+        met["consistency"] = consistency
+    return met, _predictions(met, [1.0] * n)
+
+
+def test_terrains_give_a_row_each_and_a_pooled_row():
+    met, pred = _level(12, [True] * 6 + [True, False] * 3)
+    pairs = pd.DataFrame(
+        {
+            "pair_id": met["pair_id"],
+            "src_submap": [*range(6), *range(100, 106)],
+            "terrain": ["glacial"] * 6 + ["sand_waves"] * 6,
+        }
+    )
+    df = summary_table([("gicp", "test", 0.6, met, pred, pairs)])
+    assert list(df.columns[:5]) == ["method", "split", "terrain", "overlap", "effective_overlap"]
+    assert list(df["terrain"]) == ["all", "glacial", "sand_waves"]
+    assert list(df["n_pairs"]) == [12, 6, 6]
+    np.testing.assert_allclose(df["recall_all"], [9 / 12, 1.0, 0.5])
+    # 6 of 6 recalled: the bootstrap says [1, 1]; Wilson's low is 6 / (6 + 1.96^2)
+    glacial = df[df["terrain"] == "glacial"].iloc[0]
+    assert glacial["recall_all_ci_low"] == pytest.approx(0.6097, abs=1e-4)
+    assert glacial["recall_all_ci_high"] == 1.0
+    assert select_terrain(df)["terrain"].tolist() == ["all"]
+    assert select_terrain(df, "sand_waves")["recall_all"].tolist() == [0.5]
+    with pytest.raises(ValueError, match="rocky"):
+        select_terrain(df, "rocky")
+    header = summary_table_markdown(df).splitlines()[0]
+    assert "Terrain" in header
+    assert "\\midrule" in summary_table_latex(df).split("\\midrule", 1)[1]  # between terrains
+
+
+def test_one_terrain_gives_its_rows_only_and_no_column_means_all():
+    met, pred = _level(4, [True] * 4)
+    pairs = pd.DataFrame({"pair_id": met["pair_id"], "src_submap": range(4)})
+    df = summary_table([("gicp", "test", 0.6, met, pred, pairs.assign(terrain="glacial"))])
+    assert df["terrain"].tolist() == ["glacial"]
+    assert len(select_terrain(df)) == 1  # the only terrain stands for the pool
+    df = summary_table([("gicp", "test", 0.6, met, pred, pairs)])
+    assert df["terrain"].tolist() == ["all"]
+
+
+def test_intervals_resample_blocks_of_neighbouring_source_submaps():
+    # 10 pairs, source submaps 20..29: two blocks of 5; the first block is recalled, the
+    # second not, and their consistency is 1 m and 3 m
+    met, pred = _level(10, [True] * 5 + [False] * 5, [1.0] * 5 + [3.0] * 5)
+    pairs = pd.DataFrame({"pair_id": met["pair_id"], "src_submap": range(20, 30)})
+    clustered = summary_table([("gicp", "test", 0.6, met, pred, pairs)], block_submaps=5).iloc[0]
+    iid = summary_table([("gicp", "test", 0.6, met, pred)]).iloc[0]
+    # two blocks: resamples AA, AB, BB with probabilities 1/4, 1/2, 1/4 give recall 1, 0.5, 0
+    # (consistency 1, 2, 3 m); the 2.5 and 97.5 % points lie beyond the mid-probabilities
+    # 1/8 and 7/8: the extremes
+    assert (clustered["recall_all_ci_low"], clustered["recall_all_ci_high"]) == (0.0, 1.0)
+    assert (clustered["consistency_ci_low"], clustered["consistency_ci_high"]) == (1.0, 3.0)
+    # resampling single pairs ignores that they come in correlated blocks: narrower
+    assert iid["recall_all_ci_high"] - iid["recall_all_ci_low"] < 0.7
+    assert iid["consistency_ci_high"] - iid["consistency_ci_low"] < 1.5
+    # with one block (all ten pairs within 5 submaps of each other at block_submaps=10) a
+    # mean has no interval, a rate still Wilson's
+    one = summary_table([("gicp", "test", 0.6, met, pred, pairs)], block_submaps=10).iloc[0]
+    assert math.isnan(one["consistency_ci_low"]) and math.isnan(one["consistency_ci_high"])
+    assert one["recall_all_ci_low"] == pytest.approx(0.2366, abs=1e-4)  # Wilson 5 of 10
+    assert one["recall_all_ci_high"] == pytest.approx(0.7634, abs=1e-4)
+
+
+def test_survey_lines_never_share_a_block():
+    # source submaps 0..9, the first 3 on one line and the next 7 on another: blocks of 5
+    # per line give 3 blocks (0-2 | 3-7, 8-9), not the 2 of ids 0-4, 5-9
+    met, _ = _level(10, [True] * 3 + [False] * 7)
+    pairs = pd.DataFrame({"pair_id": met["pair_id"], "src_submap": range(10),
+                          "block": ["line-a"] * 3 + ["line-b"] * 7})  # fmt: skip
+    terrain, clusters = pair_clusters(met, pairs, 5)
+    assert clusters.tolist() == [0] * 3 + [1] * 5 + [2] * 2
+    assert set(terrain) == {"all"}
+
+
+def test_build_summary_reads_pairs_files_and_names_a_missing_pair(tmp_path):
+    entries = _write_entries(tmp_path, _groups())
+    met = pd.read_parquet(entries[0].metrics_path)
+    pairs_path = tmp_path / "pairs.parquet"
+    pd.DataFrame({"pair_id": met["pair_id"], "src_submap": range(len(met))}).to_parquet(pairs_path)
+    ok = [SummaryEntry(e.method, e.split, e.overlap, e.metrics_path, e.predictions_path,
+                       pairs_path) for e in entries if e.overlap == entries[0].overlap]  # fmt: skip
+    df = build_summary(ok, methods=METHODS)
+    assert len(df) == len(METHODS) and set(df["terrain"]) == {"all"}
+    short = tmp_path / "short.parquet"
+    pd.read_parquet(pairs_path).iloc[1:].to_parquet(short)
+    bad = [SummaryEntry(ok[0].method, ok[0].split, ok[0].overlap, ok[0].metrics_path,
+                        ok[0].predictions_path, short)]  # fmt: skip
+    with pytest.raises(ValueError, match=r"overlap~0\.2\.parquet.*not in .*short\.parquet"):
+        build_summary(bad)

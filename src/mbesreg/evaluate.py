@@ -229,12 +229,15 @@ def evaluate_file(
 
     The summary row has the summary table's columns (:func:`mbesreg.tables.summary_table_columns`):
     ``method`` (default: the file's ``method`` column, else its stem), ``split``,
-    ``overlap`` and ``effective_overlap`` from the pairs, then the protocol's aggregates and
-    the runtimes.
+    ``terrain`` (the pairs' only terrain, else ``all``), ``overlap`` and
+    ``effective_overlap`` from the pairs, then the protocol's aggregates, the runtimes and
+    the intervals (clusters: blocks of 5 neighbouring source submaps, the default
+    submaps' :data:`mbesreg.metrics.intervals.DEFAULT_BLOCK_SUBMAPS`; every pair its own
+    where the pairs table has no ``src_submap``).
     """
     from .metrics import evaluate_predictions
     from .pairs import open_pairs
-    from .tables import summarize_entry
+    from .tables import ALL_TERRAINS, pair_clusters, summarize_entry
 
     folder = Path(pairs_folder)
     pairs_path, clouds_path = folder / "pairs.parquet", folder / "clouds.zarr"
@@ -256,11 +259,21 @@ def evaluate_file(
         col = preds["method"].dropna().unique() if "method" in preds.columns else []
         method = str(col[0]) if len(col) == 1 else Path(predictions_path).stem
     overlap = float(data.table["overlap"].iloc[0]) if len(data.table) else float("nan")
+    keys = None  # a pairs table without source submaps: every pair its own cluster
+    if "src_submap" in data.table.columns:
+        keys = data.table[["pair_id", "src_submap"]].assign(
+            terrain=data.table["terrain"].astype(str)
+            if "terrain" in data.table.columns
+            else ALL_TERRAINS
+        )
+    terrain, clusters = pair_clusters(metrics, keys)
+    names = set(terrain)
     row = {
         "method": method,
         "split": str(data.table["split"].iloc[0]) if len(data.table) else "",
+        "terrain": names.pop() if len(names) == 1 else ALL_TERRAINS,
         "overlap": overlap,
         "effective_overlap": 0.5 * overlap,
-        **summarize_entry(metrics, preds),
+        **summarize_entry(metrics, preds, clusters),
     }
     return metrics, row

@@ -1,27 +1,42 @@
-"""The benchmark's summary table (protocol section 6): one row per (method, split, overlap level).
+"""The benchmark's summary table (protocol section 6): one row per (method, split, terrain,
+overlap level), every rate and mean with its 95 % interval.
 
 Inputs per (method, split, level ``r``): the per-pair metrics file
 (``results/{survey}/metrics/{method}/{split}/overlap~{r}.parquet``, ``pair_id`` then the
-columns of :func:`mbesreg.metrics.evaluate_pair`) and the prediction file of the same
-(method, split, r), which gives each pair's ``runtime_s`` and ``status`` (joined on
-``pair_id``).
+columns of :func:`mbesreg.metrics.evaluate_pair`), the prediction file of the same
+(method, split, r), which gives each pair's ``runtime_s`` and ``status``, and the level's
+``pairs.parquet``, which gives each pair's ``src_submap`` (the clusters of the intervals)
+and ``terrain`` (all joined on ``pair_id``).
 
 Columns of the summary (:func:`summary_table_columns`):
 
-* ``method``, ``split``, ``overlap`` (the level r), ``effective_overlap`` (``0.5 r``, the
-  fraction the paper labels its levels by: 0.1 .. 0.5);
+* ``method``, ``split``, ``terrain``, ``overlap`` (the level r), ``effective_overlap``
+  (``0.5 r``, the fraction the paper labels its levels by: 0.1 .. 0.5);
 * every aggregate of :func:`mbesreg.metrics.summarize` (rates are fractions, lengths in m,
   angles in deg; see there which pairs each one covers: ``recall`` over the successful
   pairs, the authors' number, ``recall_all`` over all pairs, RRE/RTE over the recalled ones);
 * ``runtime_s_median``, ``runtime_s_mean``, ``runtime_s_max`` (s): the registration call
-  over all pairs of the group; ``n_errors`` (status ``error: ...``) and ``n_timeouts``.
+  over all pairs of the group; ``n_errors`` (status ``error: ...``) and ``n_timeouts``;
+* after each rate and mean (every aggregate but the counts, the median and the maximum
+  runtime), ``<column>_ci_low`` and ``<column>_ci_high``: its 95 % interval, a cluster
+  bootstrap over blocks of neighbouring source submaps, for a rate never narrower than
+  Wilson's (:mod:`mbesreg.metrics.intervals`); NaN where the aggregate is NaN or, for a
+  mean, where the group's pairs fall in a single block.
 
-Rows are sorted by split (train, val, test, then any other name alphabetically), method in
-the order given, overlap descending (50 -> 10 % effective overlap, as the paper's figures).
+**Terrain.** ``terrain`` is the ``terrain`` column of ``pairs.parquet``; pairs files without
+it are one terrain named ``all``. A (split, level) whose pairs hold several terrains gives a
+row per terrain and a pooled row, terrain ``all`` (the name is reserved for the pool);
+with one terrain there is only its row. :func:`select_terrain` picks the pooled rows (or
+those of the only terrain) for tables and figures that show one terrain.
+
+Rows are sorted by split (train, val, test, then any other name alphabetically), terrain
+(``all`` first, then alphabetically), method in the order given, overlap descending (50 ->
+10 % effective overlap, as the paper's figures).
 
 Outputs of :func:`write_summary`: ``summary.csv`` (all columns, full float precision),
 ``summary.md`` (:func:`summary_table_markdown`) and ``summary.tex``
-(:func:`summary_table_latex`, a booktabs tabular). All three are byte-stable on rerun.
+(:func:`summary_table_latex`, a booktabs tabular), whose cells read ``value [low, high]``.
+All three are byte-stable on rerun.
 """
 
 from __future__ import annotations
@@ -37,15 +52,28 @@ import pandas as pd
 from ._atomic import atomic_file
 from .cube import SPLIT_NAMES
 from .metrics import summarize, summary_columns
+from .metrics.intervals import (
+    DEFAULT_BLOCK_SUBMAPS,
+    DEFAULT_RESAMPLES,
+    DEFAULT_SEED,
+    cluster_resamples,
+    interval_columns,
+    pair_blocks,
+    summary_intervals,
+)
 from .plotstyle import method_label
 
 __all__ = [
+    "ALL_TERRAINS",
     "KEY_COLUMNS",
     "MAIN_COLUMNS",
     "RUNTIME_COLUMNS",
     "SummaryEntry",
     "build_summary",
+    "pair_clusters",
+    "read_pairs_keys",
     "read_summary",
+    "select_terrain",
     "sort_summary",
     "summarize_entry",
     "summary_table",
@@ -56,7 +84,9 @@ __all__ = [
 ]
 
 #: Identifying columns of a summary row.
-KEY_COLUMNS: tuple[str, ...] = ("method", "split", "overlap", "effective_overlap")
+KEY_COLUMNS: tuple[str, ...] = ("method", "split", "terrain", "overlap", "effective_overlap")
+#: The terrain of pooled rows, and of pairs without a ``terrain`` column.
+ALL_TERRAINS = "all"
 #: Columns taken from the prediction files.
 RUNTIME_COLUMNS: tuple[str, ...] = (
     "runtime_s_median",
@@ -77,10 +107,12 @@ class _Col:
     kind: str  # "text", "int", "percent", "percent0", "fixed2", "fixed3", "sig3"
 
 
-#: The columns of the Markdown and LaTeX tables, in order (``split`` only if there are several).
+#: The columns of the Markdown and LaTeX tables, in order (``split`` and ``terrain`` only if
+#: there are several).
 MAIN_COLUMNS: tuple[_Col, ...] = (
     _Col("method", "Method", "Method", "text"),
     _Col("split", "Split", "Split", "text"),
+    _Col("terrain", "Terrain", "Terrain", "text"),
     _Col("effective_overlap", "Overlap (%)", r"Overlap (\%)", "percent0"),
     _Col("n_pairs", "Pairs", "Pairs", "int"),
     _Col("success_rate", "Success (%)", r"Success (\%)", "percent"),
@@ -103,36 +135,32 @@ _MISSING_TEX = "--"
 
 @dataclass(frozen=True)
 class SummaryEntry:
-    """One (method, split, overlap level) of the benchmark and its two input files."""
+    """One (method, split, overlap level) of the benchmark and its input files.
+
+    Without ``pairs_path`` every pair is its own cluster and the terrain is that of the
+    metrics' ``terrain`` column, else ``all``.
+    """
 
     method: str
     split: str
     overlap: float
     metrics_path: str | Path
     predictions_path: str | Path
+    pairs_path: str | Path | None = None
 
 
 def summary_table_columns() -> list[str]:
-    """Column order of the summary table."""
-    return [*KEY_COLUMNS, *summary_columns(), *RUNTIME_COLUMNS]
+    """Column order of the summary table: keys, then each aggregate (followed by its
+    ``_ci_low`` and ``_ci_high`` where it has an interval), then the runtimes."""
+    with_ci = set(interval_columns())
+    out = list(KEY_COLUMNS)
+    for c in [*summary_columns(), *RUNTIME_COLUMNS]:
+        out += [c, f"{c}_ci_low", f"{c}_ci_high"] if c in with_ci else [c]
+    return out
 
 
-def summarize_entry(metrics_df: pd.DataFrame, predictions_df: pd.DataFrame) -> dict:
-    """Aggregates of one (method, split, level): :func:`mbesreg.metrics.summarize` + runtimes.
-
-    Args:
-        metrics_df: per-pair metrics rows (``pair_id`` and the columns of
-            :func:`mbesreg.metrics.evaluate_pair`).
-        predictions_df: the prediction rows of the same pairs (``pair_id``, ``runtime_s`` in
-            seconds, ``status``; other columns are ignored).
-
-    Returns:
-        dict keyed by :func:`mbesreg.metrics.summary_columns` then :data:`RUNTIME_COLUMNS`;
-        runtimes in seconds over all pairs of the group (NaN for an empty group).
-
-    Raises:
-        ValueError: when the two tables do not hold the same pair ids, or a pair id repeats.
-    """
+def _check_same_pairs(metrics_df: pd.DataFrame, predictions_df: pd.DataFrame) -> None:
+    """ValueError unless both tables hold the same pair ids, each once."""
     for name, df in (("metrics", metrics_df), ("predictions", predictions_df)):
         dup = df["pair_id"].duplicated()
         if dup.any():
@@ -146,6 +174,38 @@ def summarize_entry(metrics_df: pd.DataFrame, predictions_df: pd.DataFrame) -> d
             f"metrics and predictions hold different pairs ({len(ids_m)} vs {len(ids_p)}; "
             f"only in metrics: {only_m}, only in predictions: {only_p})"
         )
+
+
+def summarize_entry(
+    metrics_df: pd.DataFrame,
+    predictions_df: pd.DataFrame,
+    clusters: np.ndarray | None = None,
+    *,
+    resamples: int = DEFAULT_RESAMPLES,
+    seed: int = DEFAULT_SEED,
+    _resamples_cache: dict | None = None,
+) -> dict:
+    """Aggregates of one (method, split, level): :func:`mbesreg.metrics.summarize`, runtimes
+    and intervals.
+
+    Args:
+        metrics_df: per-pair metrics rows (``pair_id`` and the columns of
+            :func:`mbesreg.metrics.evaluate_pair`).
+        predictions_df: the prediction rows of the same pairs (``pair_id``, ``runtime_s`` in
+            seconds, ``status``; other columns are ignored).
+        clusters: the bootstrap cluster of each row of ``metrics_df`` (:func:`pair_clusters`);
+            None: every pair its own.
+        resamples, seed: of :func:`mbesreg.metrics.intervals.summary_intervals`.
+
+    Returns:
+        dict keyed by :func:`mbesreg.metrics.summary_columns` then :data:`RUNTIME_COLUMNS`,
+        then the intervals (``<column>_ci_low``, ``<column>_ci_high``); runtimes in seconds
+        over all pairs of the group (NaN for an empty group).
+
+    Raises:
+        ValueError: when the two tables do not hold the same pair ids, or a pair id repeats.
+    """
+    _check_same_pairs(metrics_df, predictions_df)
     out = summarize(metrics_df)
     runtime = predictions_df.set_index("pair_id").loc[list(metrics_df["pair_id"]), "runtime_s"]
     rt = np.asarray(runtime, dtype=np.float64)
@@ -159,7 +219,73 @@ def summarize_entry(metrics_df: pd.DataFrame, predictions_df: pd.DataFrame) -> d
             "n_timeouts": int((status == "timeout").sum()),
         }
     )
+    ids = np.arange(len(metrics_df)) if clusters is None else np.asarray(clusters)
+    weights = None
+    if len(ids):
+        key = ids.tobytes()
+        cache = {} if _resamples_cache is None else _resamples_cache
+        if key not in cache:
+            cache[key] = cluster_resamples(ids, resamples, seed)
+        weights = cache[key]
+    out.update(
+        summary_intervals(metrics_df, ids, rt, resamples=resamples, seed=seed, weights=weights)
+    )
     return out
+
+
+def read_pairs_keys(path: str | Path) -> pd.DataFrame:
+    """``pair_id``, ``src_submap``, ``terrain`` (``all`` where the file has none) and, where
+    the file has it, ``block`` (the survey line) of a ``pairs.parquet``."""
+    import pyarrow.parquet as pq
+
+    names = pq.read_schema(path).names
+    missing = [c for c in ("pair_id", "src_submap") if c not in names]
+    if missing:
+        raise ValueError(f"{path}: no column(s) {missing}")
+    cols = ["pair_id", "src_submap", *(c for c in ("terrain", "block") if c in names)]
+    df = pd.read_parquet(path, columns=cols)
+    if "terrain" not in df.columns:
+        df["terrain"] = ALL_TERRAINS
+    df["terrain"] = df["terrain"].astype(str)
+    return df
+
+
+def pair_clusters(
+    metrics_df: pd.DataFrame,
+    pairs_df: pd.DataFrame | None,
+    block_submaps: int = DEFAULT_BLOCK_SUBMAPS,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(terrain, cluster)`` of each row of ``metrics_df``: from ``pairs_df`` (``pair_id``,
+    ``src_submap``, ``terrain`` (optional: ``all``) and ``block`` (optional), as
+    :func:`read_pairs_keys` reads them) joined on ``pair_id``; the cluster is
+    :func:`mbesreg.metrics.intervals.pair_blocks` over all rows, per terrain and block.
+
+    Without ``pairs_df``: the metrics' own ``terrain`` column (else ``all``) and one cluster
+    per pair. Raises ValueError for a metrics pair that ``pairs_df`` does not hold.
+    """
+    n = len(metrics_df)
+    if pairs_df is None:
+        terrain = (
+            metrics_df["terrain"].astype(str).to_numpy()
+            if "terrain" in metrics_df.columns
+            else np.full(n, ALL_TERRAINS, dtype=object)
+        )
+        return terrain, np.arange(n, dtype=np.int64)
+    ids = metrics_df["pair_id"]
+    pos = pd.Index(pairs_df["pair_id"]).get_indexer(ids)
+    if (pos < 0).any():
+        raise ValueError(f"pairs not in the pairs file: {list(ids[pos < 0])[:3]}")
+    terrain = (
+        pairs_df["terrain"].astype(str).to_numpy()[pos]
+        if "terrain" in pairs_df.columns
+        else np.full(n, ALL_TERRAINS, dtype=object)
+    )
+    src = pairs_df["src_submap"].to_numpy()[pos]
+    group = terrain
+    if "block" in pairs_df.columns:  # the survey line: its ids follow the previous line's
+        lines = pairs_df["block"].astype(str).to_numpy()[pos]
+        group = np.array([f"{t}\x00{b}" for t, b in zip(terrain, lines, strict=True)])
+    return terrain, pair_blocks(src, block_submaps, group)
 
 
 def _split_rank(split: str) -> tuple[int, str]:
@@ -167,62 +293,121 @@ def _split_rank(split: str) -> tuple[int, str]:
 
 
 def sort_summary(df: pd.DataFrame, methods: Sequence[str] | None = None) -> pd.DataFrame:
-    """Rows sorted by split, method (in ``methods`` order, else first appearance), overlap desc.
+    """Rows sorted by split, terrain (``all`` first), method (in ``methods`` order, else
+    first appearance), overlap descending.
 
-    Methods missing from ``methods`` follow in order of first appearance.
+    Methods missing from ``methods`` follow in order of first appearance; a table without a
+    ``terrain`` column sorts as one terrain.
     """
     order = list(dict.fromkeys([*(methods or []), *df["method"]]))
     rank_m = {m: k for k, m in enumerate(order)}
-    keys = pd.DataFrame(
-        {
-            "s": [_split_rank(s) for s in df["split"]],
-            "m": [rank_m[m] for m in df["method"]],
-            "o": -np.asarray(df["overlap"], dtype=np.float64),
-        },
-        index=df.index,
+    terrain = df["terrain"] if "terrain" in df.columns else [ALL_TERRAINS] * len(df)
+    keys = list(
+        zip(
+            [_split_rank(s) for s in df["split"]],
+            [_terrain_rank(str(t)) for t in terrain],
+            [rank_m[m] for m in df["method"]],
+            -np.asarray(df["overlap"], dtype=np.float64),
+            strict=True,
+        )
     )
-    idx = sorted(df.index, key=lambda i: (keys.at[i, "s"], keys.at[i, "m"], keys.at[i, "o"]))
-    return df.loc[idx].reset_index(drop=True)
+    order_rows = sorted(range(len(df)), key=keys.__getitem__)
+    return df.iloc[order_rows].reset_index(drop=True)
+
+
+def select_terrain(df: pd.DataFrame, terrain: str | None = None) -> pd.DataFrame:
+    """The rows of one terrain of a summary (or comparisons) table.
+
+    ``terrain`` None: the pooled rows (``all``) where there are some, else those of the
+    only terrain; a table without a ``terrain`` column is returned as it is. Raises
+    ValueError for a terrain the table does not hold, or when None cannot choose.
+    """
+    if "terrain" not in df.columns:
+        return df
+    names = list(dict.fromkeys(df["terrain"].astype(str)))
+    if terrain is None:
+        if ALL_TERRAINS in names or not names:
+            terrain = ALL_TERRAINS
+        elif len(names) == 1:
+            terrain = names[0]
+        else:
+            raise ValueError(f"the table holds several terrains {names} and no pooled rows")
+    elif terrain not in names:
+        raise ValueError(f"terrain {terrain!r} is not in the table (it has {names})")
+    return df[df["terrain"].astype(str) == terrain]
+
+
+def _terrain_rank(terrain: str) -> tuple[int, str]:
+    return (0, "") if terrain == ALL_TERRAINS else (1, terrain)
 
 
 def summary_table(
-    groups: Iterable[tuple[str, str, float, pd.DataFrame, pd.DataFrame]],
+    groups: Iterable[tuple],
     methods: Sequence[str] | None = None,
+    *,
+    block_submaps: int = DEFAULT_BLOCK_SUBMAPS,
+    resamples: int = DEFAULT_RESAMPLES,
+    seed: int = DEFAULT_SEED,
 ) -> pd.DataFrame:
     """The summary table from in-memory tables (pure; :func:`build_summary` reads the files).
 
     Args:
-        groups: ``(method, split, overlap, metrics_df, predictions_df)`` per group.
+        groups: ``(method, split, overlap, metrics_df, predictions_df[, pairs_df])`` per
+            group; ``pairs_df`` (``pair_id``, ``src_submap``, ``terrain``:
+            :func:`read_pairs_keys`) gives the clusters and terrains (:func:`pair_clusters`).
         methods: method order of the rows (default: order of first appearance).
+        block_submaps: source submaps per bootstrap block.
+        resamples, seed: of the intervals (:mod:`mbesreg.metrics.intervals`).
 
     Returns:
-        One row per group, columns :func:`summary_table_columns`, sorted by
-        :func:`sort_summary`.
+        One row per group and terrain (and a pooled ``all`` row per group of several
+        terrains), columns :func:`summary_table_columns`, sorted by :func:`sort_summary`.
 
     Raises:
-        ValueError: on a repeated (method, split, overlap) or mismatched pair ids.
+        ValueError: on a repeated (method, split, overlap), mismatched pair ids, or a
+            metrics pair missing from the pairs table.
     """
     rows = []
     seen = set()
-    for method, split, overlap, metrics_df, predictions_df in groups:
+    cache: dict = {}
+    for method, split, overlap, metrics_df, predictions_df, *rest in groups:
+        pairs_df = rest[0] if rest else None
         r = round(float(overlap), 1)
         key = (str(method), str(split), r)
         if key in seen:
             raise ValueError(f"(method, split, overlap) {key} given twice")
         seen.add(key)
         try:
-            agg = summarize_entry(metrics_df, predictions_df)
+            _check_same_pairs(metrics_df, predictions_df)
+            terrain, clusters = pair_clusters(metrics_df, pairs_df, block_submaps)
+            names = sorted(set(terrain), key=_terrain_rank)
+            subsets = [(t, terrain == t) for t in names]
+            if len(names) > 1:
+                subsets.insert(0, (ALL_TERRAINS, np.ones(len(terrain), dtype=bool)))
+            for t, sel in subsets:
+                whole = bool(sel.all())
+                agg = summarize_entry(
+                    metrics_df if whole else metrics_df[sel].reset_index(drop=True),
+                    predictions_df
+                    if whole
+                    else predictions_df[predictions_df["pair_id"].isin(metrics_df["pair_id"][sel])],
+                    clusters[sel],
+                    resamples=resamples,
+                    seed=seed,
+                    _resamples_cache=cache,
+                )
+                rows.append(
+                    {
+                        "method": key[0],
+                        "split": key[1],
+                        "terrain": t,
+                        "overlap": r,
+                        "effective_overlap": round(0.5 * r, 2),
+                        **agg,
+                    }
+                )
         except ValueError as e:
             raise ValueError(f"{key}: {e}") from e
-        rows.append(
-            {
-                "method": key[0],
-                "split": key[1],
-                "overlap": r,
-                "effective_overlap": round(0.5 * r, 2),
-                **agg,
-            }
-        )
     df = pd.DataFrame(rows, columns=summary_table_columns())
     for c in ("n_pairs", "n_success", "n_recalled", "n_errors", "n_timeouts"):
         df[c] = df[c].astype(np.int64)
@@ -234,30 +419,56 @@ def _as_entry(e) -> SummaryEntry:
 
 
 def build_summary(
-    entries: Iterable[SummaryEntry | tuple], methods: Sequence[str] | None = None
+    entries: Iterable[SummaryEntry | tuple],
+    methods: Sequence[str] | None = None,
+    *,
+    block_submaps: int = DEFAULT_BLOCK_SUBMAPS,
+    resamples: int = DEFAULT_RESAMPLES,
+    seed: int = DEFAULT_SEED,
 ) -> pd.DataFrame:
-    """The summary table of the given (method, split, overlap, metrics, predictions) files.
+    """The summary table of the given (method, split, overlap, metrics, predictions[, pairs])
+    files.
 
-    ``entries`` are :class:`SummaryEntry` objects or 5-tuples in that field order. Reads each
+    ``entries`` are :class:`SummaryEntry` objects or tuples in that field order. Reads each
     metrics and prediction parquet file (only ``pair_id``, ``runtime_s`` and ``status`` of the
-    latter) and calls :func:`summary_table`.
+    latter) and each pairs file once (:func:`read_pairs_keys`), and calls
+    :func:`summary_table` with the other arguments.
+
+    Raises:
+        ValueError: naming the file, for a metrics file with a pair its pairs file does not
+            hold (and as :func:`summary_table`).
     """
     groups = []
+    pairs: dict[str, pd.DataFrame] = {}
     for e in map(_as_entry, entries):
         metrics_df = pd.read_parquet(e.metrics_path)
         pred_df = pd.read_parquet(e.predictions_path, columns=["pair_id", "runtime_s", "status"])
-        groups.append((e.method, e.split, e.overlap, metrics_df, pred_df))
-    return summary_table(groups, methods)
+        group = (e.method, e.split, e.overlap, metrics_df, pred_df)
+        if e.pairs_path is not None:
+            path = str(e.pairs_path)
+            if path not in pairs:
+                pairs[path] = read_pairs_keys(path)
+            unknown = ~metrics_df["pair_id"].isin(pairs[path]["pair_id"])
+            if unknown.any():
+                raise ValueError(
+                    f"{e.metrics_path}: pair(s) {list(metrics_df['pair_id'][unknown])[:3]} "
+                    f"are not in {path}"
+                )
+            group = (*group, pairs[path])
+        groups.append(group)
+    return summary_table(
+        groups, methods, block_submaps=block_submaps, resamples=resamples, seed=seed
+    )
 
 
 def read_summary(path: str | Path) -> pd.DataFrame:
     """Read a ``summary.csv`` written by :func:`write_summary`.
 
-    ``method`` and ``split`` stay strings (a method named ``null`` is not a missing value);
-    empty numeric cells are NaN.
+    ``method``, ``split`` and ``terrain`` stay strings (a method named ``null`` is not a
+    missing value); empty numeric cells are NaN.
     """
     header = pd.read_csv(path, nrows=0).columns
-    text = ("method", "split")
+    text = [c for c in ("method", "split", "terrain") if c in header]
     return pd.read_csv(
         path,
         dtype=dict.fromkeys(text, str),
@@ -306,9 +517,19 @@ def _cell(v, kind: str, missing: str, tex: bool = False) -> str:
 
 
 def _main_columns(df: pd.DataFrame) -> list[_Col]:
-    several_splits = df["split"].nunique() > 1
+    several = {c: c in df.columns and df[c].nunique() > 1 for c in ("split", "terrain")}
     cols = [c for c in MAIN_COLUMNS if c.name in df.columns]
-    return [c for c in cols if c.name != "split" or several_splits]
+    return [c for c in cols if several.get(c.name, True)]
+
+
+def _cell_ci(row: pd.Series, col: _Col, missing: str, tex: bool = False) -> str:
+    """The cell of one column: ``value [low, high]`` where the row has the interval."""
+    text = _cell(row[col.name], col.kind, missing, tex)
+    lo, hi = f"{col.name}_ci_low", f"{col.name}_ci_high"
+    if text == missing or lo not in row.index or _is_missing(row[lo]) or _is_missing(row[hi]):
+        return text
+    low, high = (_cell(row[c], col.kind, missing, tex) for c in (lo, hi))
+    return f"{text} [{low}, {high}]"
 
 
 def summary_table_markdown(df: pd.DataFrame) -> str:
@@ -317,13 +538,14 @@ def summary_table_markdown(df: pd.DataFrame) -> str:
     Rates in percent (one decimal), effective overlap in percent, RRE/RTE with two decimals,
     consistency with three, median runtime with three significant digits (``<0.001`` below a
     millisecond), ``–`` where a value is missing (NaN: no pair to aggregate over, or no
-    feature correspondences). Rows in
-    :func:`sort_summary` order; a ``Split`` column only when the table holds several splits.
-    Columns are padded to equal width. Returns the table with a trailing newline.
+    feature correspondences); a value with an interval reads ``value [low, high]`` (same
+    rounding). Rows in :func:`sort_summary` order; a ``Split`` (``Terrain``) column only when
+    the table holds several splits (terrains). Columns are padded to equal width. Returns
+    the table with a trailing newline.
     """
     df = sort_summary(df)
     cols = _main_columns(df)
-    cells = [[_cell(row[c.name], c.kind, _MISSING_MD) for c in cols] for _, row in df.iterrows()]
+    cells = [[_cell_ci(row, c, _MISSING_MD) for c in cols] for _, row in df.iterrows()]
     widths = [max([len(c.header), 3, *(len(r[k]) for r in cells)]) for k, c in enumerate(cols)]
 
     def line(values: Sequence[str]) -> str:
@@ -364,8 +586,9 @@ def summary_table_latex(df: pd.DataFrame, *, labels: bool = True) -> str:
 
     Same columns, rounding and row order as :func:`summary_table_markdown`; methods by their
     display label (:func:`mbesreg.plotstyle.method_label`) unless ``labels=False``; ``--``
-    where a value is missing; ``\\addlinespace`` between methods and ``\\midrule`` between
-    splits. Needs ``\\usepackage{booktabs}``. Returns the text with a trailing newline.
+    where a value is missing; ``value [low, high]`` where it has an interval;
+    ``\\addlinespace`` between methods and ``\\midrule`` between splits and terrains. Needs
+    ``\\usepackage{booktabs}``. Returns the text with a trailing newline.
     """
     df = sort_summary(df)
     cols = _main_columns(df)
@@ -379,17 +602,17 @@ def summary_table_latex(df: pd.DataFrame, *, labels: bool = True) -> str:
     ]
     prev = None
     for _, row in df.iterrows():
-        key = (row["split"], row["method"])
+        key = (row["split"], row.get("terrain", ALL_TERRAINS), row["method"])
         if prev is not None and key != prev:
-            out.append("\\midrule" if key[0] != prev[0] else "\\addlinespace")
+            out.append("\\midrule" if key[:2] != prev[:2] else "\\addlinespace")
         prev = key
         values = []
         for c in cols:
-            v = row[c.name]
-            if c.name == "method" and labels:
-                v = method_label(str(v))
-            text = _cell(v, c.kind, _MISSING_TEX, tex=True)
-            values.append(_tex_escape(text) if c.kind == "text" else text)
+            if c.kind == "text":
+                v = method_label(str(row[c.name])) if c.name == "method" and labels else row[c.name]
+                values.append(_tex_escape(_cell(v, c.kind, _MISSING_TEX, tex=True)))
+            else:
+                values.append(_cell_ci(row, c, _MISSING_TEX, tex=True))
         out.append(" & ".join(values) + " \\\\")
     out += ["\\bottomrule", "\\end{tabular}"]
     return "\n".join(out) + "\n"
@@ -406,6 +629,8 @@ def write_summary(
     md_path: str | Path | None = None,
     tex_path: str | Path | None = None,
     methods: Sequence[str] | None = None,
+    *,
+    block_submaps: int = DEFAULT_BLOCK_SUBMAPS,
 ) -> pd.DataFrame:
     """Build the summary (:func:`build_summary`) and write it (each file atomically).
 
@@ -413,7 +638,7 @@ def write_summary(
     precision), and when given ``md_path`` (:func:`summary_table_markdown`) and ``tex_path``
     (:func:`summary_table_latex`). Returns the summary table.
     """
-    df = build_summary(entries, methods)
+    df = build_summary(entries, methods, block_submaps=block_submaps)
     _write_text(csv_path, df.to_csv(index=False, lineterminator="\n"))
     if md_path is not None:
         _write_text(md_path, summary_table_markdown(df))
@@ -430,10 +655,13 @@ def pivot_markdown(
     fmt: str = "{:.1f}",
     split: str | None = None,
     methods: Sequence[str] | None = None,
+    terrain: str | None = None,
 ) -> str:
     """One summary column as a Markdown table: a row per method, a column per effective
-    overlap (50 % -> 10 %, the paper's order), values times ``scale`` (100 for percent)."""
-    d = df if split is None else df[df["split"] == split]
+    overlap (50 % -> 10 %, the paper's order), values times ``scale`` (100 for percent);
+    the rows of one terrain (:func:`select_terrain`: by default the pooled ones)."""
+    d = select_terrain(df, terrain)
+    d = d if split is None else d[d["split"] == split]
     d = d[["method", "effective_overlap", column]].copy()
     order = list(methods) if methods is not None else list(dict.fromkeys(d["method"]))
     eff = (100 * d["effective_overlap"]).round().astype(int)
