@@ -8,7 +8,7 @@
 #   results/{survey}/models/{method}/checkpoint.pt           trained learned methods
 #   results/{survey}/predictions/{method}/{split}/overlap~{r}.parquet
 #   results/{survey}/metrics/{method}/{split}/overlap~{r}.parquet, metrics/{method}.parquet
-#   results/{survey}/tables/summary.{csv,md,tex}
+#   results/{survey}/tables/{summary.{csv,md,tex},comparisons.csv}
 #   results/{survey}/figures/{figure}.{png,pdf}
 #   results/{survey}/benchmarks/<rule>/...tsv                time and memory of each job
 #   logs/<rule>/<wildcards>.log                              every job's log

@@ -126,8 +126,14 @@ def test_consistency_figure(summary, tmp_path):
     assert gt_line.get_linestyle() == "--"
     assert to_hex(gt_line.get_color()) == "#000000"
     succ = next(line for line in axes[2].get_lines() if line.get_label() == "GICP")
-    np.testing.assert_allclose(succ.get_xdata(), [50, 30, 10])
+    # each method's points sit a fixed offset off the level: (k - 2) / 5 * 0.4 * 20 for the
+    # k-th of 5 methods with levels 20 points apart, GICP first
+    np.testing.assert_allclose(succ.get_xdata(), np.array([50, 30, 10]) - 3.2)
     np.testing.assert_allclose(succ.get_ydata(), [100, 100, 75])
+    # its error bars are the 95 % intervals: at 10 %, 3 of 4 successful -> [22.7, 100] %
+    segments = [seg for c in axes[2].collections for seg in c.get_segments()]
+    bar = next(seg for seg in segments if np.allclose(seg[:, 0], 6.8))
+    np.testing.assert_allclose(sorted(bar[:, 1]), [22.69, 100.0], atol=0.01)
     ovl = next(line for line in axes[1].get_lines() if line.get_label() == "FPFH")
     np.testing.assert_allclose(ovl.get_ydata(), [50, 30, 10])
     _assert_written_twice_identically(
@@ -194,6 +200,73 @@ def test_split_selection(summary):
     # a method order restricts and orders the lines
     fig = figures.plot_consistency(summary, methods=["null", "gicp"])
     assert _legend_labels(fig) == ["Null (identity)", "GICP"]
+
+
+def test_summary_figures_show_the_pooled_terrain(summary):
+    # a per-terrain copy whose values differ: the figures draw the pooled rows by default
+    two = pd.concat(
+        [
+            summary,
+            summary.assign(
+                terrain="rocky", success_rate=0.0, success_rate_ci_low=0.0, success_rate_ci_high=0.2
+            ),
+        ],
+        ignore_index=True,
+    )
+    fig = figures.plot_consistency(two)
+    succ = next(line for line in fig.axes[2].get_lines() if line.get_label() == "GICP")
+    np.testing.assert_allclose(succ.get_ydata(), [100, 100, 75])
+    fig = figures.plot_consistency(two, terrain="rocky")
+    succ = next(line for line in fig.axes[2].get_lines() if line.get_label() == "GICP")
+    np.testing.assert_allclose(succ.get_ydata(), [0, 0, 0])
+
+
+# ---------------------------------------------------------------------------------------------
+# Significance
+
+
+def _comparisons() -> pd.DataFrame:
+    from mbesreg.comparisons import comparison_table
+
+    rows = []
+    recalled = {  # 16 pairs per level: a always, b at 50 % only, c never
+        "a": {1.0: [True] * 16, 0.2: [True] * 16},
+        "b": {1.0: [True] * 16, 0.2: [False] * 16},
+        "c": {1.0: [False] * 16, 0.2: [False] * 16},
+    }
+    for m, by_level in recalled.items():
+        for r, hits in by_level.items():
+            for i, hit in enumerate(hits):
+                rows.append({"method": m, "split": "test", "overlap": r,
+                             "pair_id": f"test-{r}-{i}", "success": True, "recalled": hit,
+                             "rte_m": 1.0 + i, "rre_deg": 1.0})  # fmt: skip
+    return comparison_table(pd.DataFrame(rows), ["a", "b", "c"])
+
+
+def test_significance_matrix_and_figure(tmp_path):
+    from mbesreg.significance import (
+        plot_significance,
+        significance_matrix,
+        write_significance_figure,
+    )
+
+    comp = _comparisons()
+    rec = comp[comp["metric"] == "recall"]
+    # 16 discordant pairs one way: p = 2 * 0.5^16 = 3.1e-5, x 9 recall tests (Holm) < 0.05
+    at10 = significance_matrix(rec[rec["effective_overlap"] == 0.1], ["a", "b", "c"])
+    np.testing.assert_array_equal(at10, [[np.nan, 1, 1], [-1, np.nan, 0], [-1, 0, np.nan]])
+    at50 = significance_matrix(rec[rec["effective_overlap"] == 0.5], ["a", "b", "c"])
+    np.testing.assert_array_equal(at50, [[np.nan, 0, 1], [0, np.nan, 1], [-1, -1, np.nan]])
+    fig = plot_significance(comp, methods=["a", "b", "c"])
+    titles = [ax.get_title() for ax in fig.axes]
+    assert titles == ["50 % overlap (16 pairs)", "10 % overlap (16 pairs)", "all levels (32 pairs)"]
+    assert [t.get_text() for t in fig.axes[0].get_yticklabels()] == ["a", "b", "c"]
+    assert "McNemar" in fig.get_suptitle()
+    with pytest.raises(ValueError, match="metric"):
+        plot_significance(comp, metric="fmr")
+    _assert_written_twice_identically(
+        lambda png, pdf: write_significance_figure(comp, png, pdf), tmp_path, min_png=3000
+    )
 
 
 # ---------------------------------------------------------------------------------------------

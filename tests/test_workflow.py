@@ -78,7 +78,9 @@ def test_dag_dry_run(config, tmp_path):
     assert jobs["submaps"] == 1
     assert jobs["metrics"] == n_methods  # one job per method, every level
     assert jobs["summary"] == 1
+    assert jobs["comparisons"] == 1
     assert jobs["summary_figure"] == 3
+    assert jobs["significance_figure"] == 1
     assert jobs["example_pair_figure"] == 1
     assert jobs["trajectory_figure"] == 1
     # the prediction shards become known once the submaps checkpoint has run
@@ -113,12 +115,14 @@ def test_tiny_run_outputs(tiny_run):
         assert prov["train_pairs"] == [
             "results/tiny-sim/submaps|train|levels 0.4,0.6,0.8,1.0|fresh draw per epoch"
         ]
-    for f in ("consistency", "transformation", "correspondence", "example_pair", "trajectory"):
+    for f in ("consistency", "transformation", "correspondence", "example_pair", "trajectory",
+              "significance"):  # fmt: skip
         for ext in ("png", "pdf"):
             path = res / "figures" / f"{f}.{ext}"
             assert path.is_file() and path.stat().st_size > 10_000, path
     for ext in ("csv", "md", "tex"):
         assert (res / "tables" / f"summary.{ext}").is_file()
+    assert (res / "tables" / "comparisons.csv").is_file()
     assert (tiny_run / "logs" / "summary" / "tiny-sim.log").is_file()
     # the shards are temporary: only the gathered predictions remain
     assert not list(res.glob("predictions/*/shards/shard~*.parquet"))
@@ -134,6 +138,43 @@ def test_tiny_run_summary_values(tiny_run):
                 "rte_m_rmse", "consistency", "predicted_overlap", "fmr", "ir",
                 "runtime_s_median"):  # fmt: skip
         assert col in summary.columns, col
+    # the pairs files have no terrain: one terrain "all", a key right after split
+    assert list(summary.columns[:3]) == ["method", "split", "terrain"]
+    assert set(summary["terrain"]) == {"all"}
+    # every rate and mean has its interval, a rate's at least as wide as Wilson's
+    from mbesreg.metrics.intervals import interval_columns, wilson_interval
+
+    for col in interval_columns():
+        lo, hi = summary[f"{col}_ci_low"], summary[f"{col}_ci_high"]
+        ok = lo.notna()
+        assert (lo[ok] <= summary[col][ok] + 1e-9).all() and (
+            hi[ok] >= summary[col][ok] - 1e-9
+        ).all(), col
+    for col, k, n in (("recall_all", "n_recalled", "n_pairs"),
+                      ("success_rate", "n_success", "n_pairs"),
+                      ("recall", "n_recalled", "n_success")):  # fmt: skip
+        for _, row in summary[summary[n] > 0].iterrows():
+            w_lo, w_hi = wilson_interval(int(row[k]), int(row[n]))
+            assert row[f"{col}_ci_low"] <= w_lo + 1e-12 and row[f"{col}_ci_high"] >= w_hi - 1e-12
+    # 6 test submaps, blocks of 5: the 6 pairs at 1.0 (sources 0..5) are two blocks, means
+    # get an interval; the 2 pairs at 0.2 (sources 0, 1) are one block, means get none
+    cons = summary.set_index(["method", "overlap"])
+    assert cons.loc[("gicp", 1.0), "consistency_ci_low"] < cons.loc[("gicp", 1.0), "consistency"]
+    assert np.isnan(cons.loc[("gicp", 0.2), "consistency_ci_low"])
+    assert "] |" in (tiny_run / "results" / "tiny-sim" / "tables" / "summary.md").read_text()
+    # the paired tests: every two methods, per level and pooled, three metrics
+    from mbesreg.comparisons import COMPARISON_COLUMNS, mcnemar_exact, read_comparisons
+
+    comp = read_comparisons(tiny_run / "results" / "tiny-sim" / "tables" / "comparisons.csv")
+    assert list(comp.columns) == list(COMPARISON_COLUMNS)
+    n_m = len(cfg["methods"])
+    assert len(comp) == n_m * (n_m - 1) // 2 * 3 * (3 + 1)
+    rec = comp[comp["metric"] == "recall"]
+    assert sorted(set(rec["n_pairs"])) == [2, 4, 6, 12]
+    for a, b, p in zip(rec["a_only"], rec["b_only"], rec["p_value"], strict=True):
+        assert p == pytest.approx(mcnemar_exact(a, b))
+    assert set(comp["verdict"]) <= {"a better", "b better", "no detectable difference"}
+    assert (comp["p_adjusted"] >= comp["p_value"] - 1e-12).all()
     # 6 submaps in the tiny test split: 2, 4, 6 pairs at 0.2, 0.6, 1.0
     gt = summary[summary["method"] == "gt"].set_index("overlap")
     assert gt.loc[[0.2, 0.6, 1.0], "n_pairs"].tolist() == [2, 4, 6]
@@ -177,7 +218,9 @@ def test_changing_one_method_reruns_only_that_method(tiny_run):
     assert jobs["predict_shard"] == N_SHARDS
     assert jobs["metrics"] == 1
     assert jobs["summary"] == 1
+    assert jobs["comparisons"] == 1
     assert jobs["summary_figure"] == 3
+    assert jobs["significance_figure"] == 1
     assert jobs["example_pair_figure"] == 1
     for rule in ("simulate_survey", "build_cube", "submaps", "pairs", "train_model",
                  "trajectory_figure"):  # fmt: skip

@@ -16,6 +16,12 @@ Figures from the data:
   consistency-error map and, for a method with features, a t-SNE of its descriptors (Fig. 1);
 * :func:`plot_trajectory`: the survey track coloured by depth with the test area outlined.
 
+Each point of these line figures carries its 95 % interval (the summary's ``<column>_ci_low``
+/ ``_ci_high``) as an error bar; the methods' points are offset sideways (a fixed offset per
+method, in the order of the legend) so the bars do not hide each other. They show one
+terrain: the pooled rows by default (``terrain=``, :func:`mbesreg.tables.select_terrain`).
+The significance matrices of the paired tests are :mod:`mbesreg.significance`.
+
 Every ``plot_*`` function is pure: it returns a :class:`matplotlib.figure.Figure` built
 without pyplot (no global figure registry, no GUI backend; PNGs go through Agg). The thin
 ``write_*`` functions read the inputs and call :func:`save_figure`, which writes PNG and PDF
@@ -133,12 +139,11 @@ def save_figure(fig: Figure, *paths: str | Path) -> None:
                 fig.savefig(tmp, format=fmt, metadata=meta)
 
 
-def _summary_df(summary: pd.DataFrame | str | Path) -> pd.DataFrame:
-    if isinstance(summary, pd.DataFrame):
-        return summary
-    from .tables import read_summary
+def _summary_df(summary: pd.DataFrame | str | Path, terrain: str | None = None) -> pd.DataFrame:
+    from .tables import read_summary, select_terrain
 
-    return read_summary(summary)
+    df = summary if isinstance(summary, pd.DataFrame) else read_summary(summary)
+    return select_terrain(df, terrain)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -202,8 +207,9 @@ def _line_figure(
     keep: Callable[[pd.DataFrame], bool] | None = None,
     empty_text: str = "no data",
     figsize: tuple[float, float] | None = None,
+    terrain: str | None = None,
 ) -> Figure:
-    df_all = _summary_df(summary)
+    df_all = _summary_df(summary, terrain)
     split = _pick_split(df_all, split)
     styles = method_styles([*(methods or []), *df_all["method"]])
     df = df_all[df_all["split"] == split]
@@ -213,15 +219,27 @@ def _line_figure(
         axes = fig.subplots(1, len(panels), squeeze=False)[0]
         handles: dict[str, Line2D] = {}
         levels = sorted(set(_percent(df["effective_overlap"])))
+        step = float(np.min(np.diff(levels))) if len(levels) > 1 else 10.0
         for ax, panel in zip(axes, panels, strict=True):
-            for m in order:
+            lo_col, hi_col = f"{panel.column}_ci_low", f"{panel.column}_ci_high"
+            bars = lo_col in df.columns and hi_col in df.columns
+            for k, m in enumerate(order):
                 rows = df[df["method"] == m].sort_values("effective_overlap", ascending=False)
                 if keep is not None and not keep(rows):
                     continue
-                x = _percent(rows["effective_overlap"])
+                shift = (k - (len(order) - 1) / 2) / max(len(order), 1) * 0.4 * step
+                x = _percent(rows["effective_overlap"]) + (shift if bars else 0.0)
                 y = panel.scale * rows[panel.column].to_numpy(np.float64)
                 (line,) = ax.plot(x, y, **styles[m].line_kwargs())
                 handles.setdefault(m, line)
+                if bars:
+                    lo = panel.scale * rows[lo_col].to_numpy(np.float64)
+                    hi = panel.scale * rows[hi_col].to_numpy(np.float64)
+                    ok = np.isfinite(lo) & np.isfinite(hi) & np.isfinite(y)
+                    err = np.maximum(np.vstack([y[ok] - lo[ok], hi[ok] - y[ok]]), 0.0)
+                    ax.errorbar(x[ok], y[ok], yerr=err,
+                                fmt="none", ecolor=styles[m].color, elinewidth=0.8, alpha=0.5,
+                                capsize=0, zorder=styles[m].zorder - 0.5)  # fmt: skip
             ax.set_title(panel.title)
             ax.set_ylabel(panel.ylabel)
             if levels:
@@ -254,13 +272,15 @@ def plot_consistency(
     *,
     split: str | None = None,
     methods: Sequence[str] | None = None,
+    terrain: str | None = None,
 ) -> Figure:
     """Consistency error (m), predicted overlap (%) and success rate (%) vs effective overlap.
 
     One line per method of ``summary`` (a summary table or the path of ``summary.csv``),
     ``gt`` and ``null`` included. Consistency and predicted overlap are means over the
     successful pairs, the success rate is over all pairs (see :mod:`mbesreg.tables`).
-    ``split`` defaults to the only split, else ``test``; ``methods`` fixes the line order.
+    ``split`` defaults to the only split, else ``test``; ``methods`` fixes the line order;
+    ``terrain`` picks the rows of one terrain (default: pooled). Error bars: 95 % intervals.
     """
     panels = [
         _Panel("consistency", "Consistency error", "Consistency error (m)", 1.0),
@@ -272,6 +292,7 @@ def plot_consistency(
         panels,
         split=split,
         methods=methods,
+        terrain=terrain,
         title="Consistency, predicted overlap and success ({split} split)",
     )
 
@@ -281,6 +302,7 @@ def plot_transformation(
     *,
     split: str | None = None,
     methods: Sequence[str] | None = None,
+    terrain: str | None = None,
     recall_column: str = "recall",
 ) -> Figure:
     """Registration recall (%), RRE (deg) and RTE (m) over the recalled pairs vs overlap.
@@ -302,6 +324,7 @@ def plot_transformation(
         panels,
         split=split,
         methods=methods,
+        terrain=terrain,
         title="Transformation errors, {split} split (recalled: RRE < 5 deg and RTE < 10 m)",
     )
 
@@ -315,6 +338,7 @@ def plot_correspondence(
     *,
     split: str | None = None,
     methods: Sequence[str] | None = None,
+    terrain: str | None = None,
 ) -> Figure:
     """Feature match recall (%) vs effective overlap, for the feature-based methods.
 
@@ -328,6 +352,7 @@ def plot_correspondence(
         panels,
         split=split,
         methods=methods,
+        terrain=terrain,
         title="Feature matching ({split} split)",
         keep=_has_fmr,
         empty_text="no feature-based method",

@@ -56,7 +56,14 @@ wildcard_constraints:
     split="train|val|test",
     overlap=r"0\.[2468]|1\.0",
     figure="|".join(
-        ["consistency", "transformation", "correspondence", "example_pair", "trajectory"]
+        [
+            "consistency",
+            "transformation",
+            "correspondence",
+            "example_pair",
+            "trajectory",
+            "significance",
+        ]
     ),
     method="|".join(re.escape(m) for m in METHODS),
     shard=r"\d+",
@@ -297,10 +304,15 @@ def metrics_entries(wildcards):
 
 
 # --- tables and figures ---------------------------------------------------------------------
+# source submaps per bootstrap block of the summary's intervals: submaps that far apart share
+# no ping (mbesreg.metrics.intervals)
+BLOCK_SUBMAPS = math.ceil(config["submaps"]["pings_per_submap"] / config["submaps"]["ping_step"])
+
+
 def summary_entries(wildcards):
-    """(method, split, overlap, metrics, predictions) of every evaluated level."""
+    """(method, split, overlap, metrics, predictions, pairs) of every evaluated level."""
     return [
-        [m, e["split"], float(e["overlap"]), e["metrics"], e["predictions"]]
+        [m, e["split"], float(e["overlap"]), e["metrics"], e["predictions"], e["pairs"]]
         for m in METHODS
         for e in metric_entries(m)
     ]
@@ -308,7 +320,19 @@ def summary_entries(wildcards):
 
 def summary_inputs(wildcards):
     entries = summary_entries(wildcards)
-    return {"metrics": [e[3] for e in entries], "predictions": [e[4] for e in entries]}
+    return {
+        "metrics": [e[3] for e in entries],
+        "predictions": [e[4] for e in entries],
+        "pairs": list(dict.fromkeys(e[5] for e in entries)),
+    }
+
+
+def comparisons_inputs(wildcards):
+    entries = summary_entries(wildcards)
+    return {
+        "metrics": [e[3] for e in entries],
+        "pairs": list(dict.fromkeys(e[5] for e in entries)),
+    }
 
 
 EXAMPLE = config["figures"]["example_pair"]
@@ -348,7 +372,14 @@ def example_pair_inputs(wildcards):
     return inputs
 
 
-FIGURES = ["consistency", "transformation", "correspondence", "example_pair", "trajectory"]
+FIGURES = [
+    "consistency",
+    "transformation",
+    "correspondence",
+    "example_pair",
+    "trajectory",
+    "significance",
+]
 
 
 # --- targets ---------------------------------------------------------------------------------
@@ -361,6 +392,7 @@ def final_outputs():
     return [
         *all_method_metrics(),
         *[f"results/{SURVEY}/tables/summary.{ext}" for ext in ("csv", "md", "tex")],
+        f"results/{SURVEY}/tables/comparisons.csv",
         *[f"results/{SURVEY}/figures/{f}.{ext}" for f in FIGURES for ext in ("png", "pdf")],
     ]
 

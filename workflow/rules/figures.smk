@@ -24,6 +24,30 @@ rule summary_figure:
         "../scripts/summary_figure.py"
 
 
+rule significance_figure:
+    input:
+        comparisons="results/{survey}/tables/comparisons.csv",
+    output:
+        png=report(
+            "results/{survey}/figures/significance.png",
+            caption="../report/significance.rst",
+            category="Figures",
+            labels={"figure": "significance"},
+        ),
+        pdf="results/{survey}/figures/significance.pdf",
+    log:
+        "logs/significance_figure/{survey}.log",
+    benchmark:
+        "results/{survey}/benchmarks/significance_figure.tsv"
+    conda:
+        "../../envs/mbesreg.yaml"
+    params:
+        methods=METHODS,
+        split=EVAL_SPLITS[-1],
+    script:
+        "../scripts/significance_figure.py"
+
+
 rule example_pair_figure:
     input:
         unpack(example_pair_inputs),

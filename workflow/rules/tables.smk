@@ -19,5 +19,29 @@ rule summary:
     params:
         entries=summary_entries,
         methods=METHODS,
+        block_submaps=BLOCK_SUBMAPS,
     script:
         "../scripts/summary.py"
+
+
+rule comparisons:
+    input:
+        unpack(comparisons_inputs),
+    output:
+        csv=report(
+            "results/{survey}/tables/comparisons.csv",
+            caption="../report/comparisons.rst",
+            category="Tables",
+            labels={"table": "comparisons", "format": "csv"},
+        ),
+    log:
+        "logs/comparisons/{survey}.log",
+    benchmark:
+        "results/{survey}/benchmarks/comparisons.tsv"
+    conda:
+        "../../envs/mbesreg.yaml"
+    params:
+        entries=summary_entries,
+        methods=METHODS,
+    script:
+        "../scripts/comparisons.py"

@@ -17,6 +17,7 @@ def main():
         snakemake.output.md,
         snakemake.output.tex,
         methods=snakemake.params.methods,
+        block_submaps=snakemake.params.block_submaps,
     )
 
 
