@@ -138,9 +138,12 @@ def test_tiny_run_summary_values(tiny_run):
                 "rte_m_rmse", "consistency", "predicted_overlap", "fmr", "ir",
                 "runtime_s_median"):  # fmt: skip
         assert col in summary.columns, col
-    # the pairs files have no terrain: one terrain "all", a key right after split
+    # terrain, a key right after split: the pairs' one terrain ("all" where they have none)
     assert list(summary.columns[:3]) == ["method", "split", "terrain"]
-    assert set(summary["terrain"]) == {"all"}
+    pairs = pd.read_parquet(tiny_run / "results" / "tiny-sim" / "pairs" / "test" / "overlap~1.0"
+                            / "pairs.parquet")  # fmt: skip
+    terrains = set(pairs["terrain"]) if "terrain" in pairs.columns else {"all"}
+    assert len(terrains) == 1 and set(summary["terrain"]) == terrains
     # every rate and mean has its interval, a rate's at least as wide as Wilson's
     from mbesreg.metrics.intervals import interval_columns, wilson_interval
 
