@@ -121,6 +121,8 @@ def test_consistency_figure(summary, tmp_path):
         lo, hi = ax.get_xlim()
         assert lo > hi  # 50 -> 10 %
         assert list(ax.get_xticks()) == [50, 30, 10]
+        for line in ax.get_lines():  # points offset from their level stay inside the axis
+            assert (hi < line.get_xdata()).all() and (line.get_xdata() < lo).all()
     assert _legend_labels(fig) == ["GICP", "FPFH", "custom", "GT", "Null (identity)"]
     gt_line = next(line for line in axes[0].get_lines() if line.get_label() == "GT")
     assert gt_line.get_linestyle() == "--"

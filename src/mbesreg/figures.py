@@ -184,16 +184,17 @@ def _percent(fraction: pd.Series) -> np.ndarray:
     return np.round(100.0 * fraction.to_numpy(np.float64), 6)
 
 
-def _overlap_axis(ax, levels_pct: Sequence[float]) -> None:
-    """x axis of effective overlap in percent, decreasing from left to right."""
+def _overlap_axis(ax, levels_pct: Sequence[float], margin: float = 0.0) -> None:
+    """x axis of effective overlap in percent, decreasing from left to right; ``margin``
+    (points) more room on each side (for points offset from their level)."""
     levels = sorted(set(levels_pct), reverse=True)
     ax.set_xticks(levels)
     ax.set_xticklabels([f"{v:g}" for v in levels])
     if len(levels) > 1:
-        pad = 0.05 * (levels[0] - levels[-1])
+        pad = 0.05 * (levels[0] - levels[-1]) + margin
         ax.set_xlim(levels[0] + pad, levels[-1] - pad)
     else:
-        ax.set_xlim(levels[0] + 1, levels[0] - 1)
+        ax.set_xlim(levels[0] + 1 + margin, levels[0] - 1 - margin)
     ax.set_xlabel("Effective overlap (%)")
 
 
@@ -243,7 +244,7 @@ def _line_figure(
             ax.set_title(panel.title)
             ax.set_ylabel(panel.ylabel)
             if levels:
-                _overlap_axis(ax, levels)
+                _overlap_axis(ax, levels, 0.2 * step if bars else 0.0)
             else:
                 ax.set_xlabel("Effective overlap (%)")
             if panel.percent:
