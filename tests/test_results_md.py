@@ -26,19 +26,25 @@ ROWS = [
 ]
 
 
+#: The summary's columns without the intervals and the terrain (a table of one terrain and
+#: no intervals, as a summary written by hand or by an earlier version reads).
+PLAIN_COLUMNS = [c for c in summary_table_columns()
+                 if c != "terrain" and not c.endswith(("_ci_low", "_ci_high"))]  # fmt: skip
+
+
 def _summary(rows=ROWS) -> pd.DataFrame:
-    """A summary table in the schema of ``summary_table_columns()``; unset columns NaN / 0."""
+    """A summary table in the schema of ``PLAIN_COLUMNS``; unset columns NaN / 0."""
     records = []
     for values in rows:
         row = {
-            **dict.fromkeys(summary_table_columns(), NAN),
+            **dict.fromkeys(PLAIN_COLUMNS, NAN),
             **dict(zip(FIELDS, values, strict=True)),
         }
         r, n = row["overlap"], row["n_pairs"]
         row.update(split="test", effective_overlap=round(0.5 * r, 2), n_errors=0, n_timeouts=0,
                    success_rate=row["n_success"] / n)  # fmt: skip
         records.append(row)
-    return pd.DataFrame(records, columns=summary_table_columns())
+    return pd.DataFrame(records, columns=PLAIN_COLUMNS)
 
 
 def _write_run(root, df: pd.DataFrame, figures=("transformation",)):

@@ -48,6 +48,7 @@ FIGURES: tuple[tuple[str, str], ...] = (
     ("transformation", "Recall, RRE and RTE against effective overlap"),
     ("consistency", "Consistency error, predicted overlap and success rate"),
     ("correspondence", "Feature match recall of the feature-based methods"),
+    ("significance", "Paired tests: which method recalls significantly more pairs than which"),
     ("example_pair", "One pair: each method's prediction and consistency-error map"),
     ("trajectory", "The survey track"),
 )
