@@ -12,6 +12,8 @@ import json
 import sys
 from pathlib import Path
 
+from ._cli_errors import CommandError
+
 __all__ = ["add_export_pairs", "add_import_results", "run_export_pairs", "run_import_results"]
 
 
@@ -42,7 +44,6 @@ def add_import_results(p: argparse.ArgumentParser) -> None:
 def run_import_results(args: argparse.Namespace) -> int:
     """Run ``mbesreg import-results``; print the match report."""
     from .authors import AuthorsResultsError, import_authors_results
-    from .cli import CommandError
 
     try:
         df, report = import_authors_results(
@@ -80,7 +81,6 @@ def add_export_pairs(p: argparse.ArgumentParser) -> None:
 
 def run_export_pairs(args: argparse.Namespace) -> int:
     """Run ``mbesreg export-pairs``; print what was written."""
-    from .cli import CommandError
     from .export import ExportError, export_pairs
 
     if args.format != "authors" and (args.submaps is not None or args.store is not None):

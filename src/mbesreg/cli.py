@@ -37,16 +37,13 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from . import __version__
+from ._cli_errors import CommandError
 from ._cli_interop import add_export_pairs, add_import_results, run_export_pairs, run_import_results
 from .io import FORMATS, FileInfo, PingBlock, Reader, ReaderError, detect_format
 
 __all__ = ["COMMANDS", "Command", "CommandError", "build_parser", "main"]
 
 EXIT_ERROR = 2
-
-
-class CommandError(Exception):
-    """A user-facing failure: printed as ``mbesreg: error: <message>``, exit code 2."""
 
 
 @dataclass(frozen=True)
