@@ -25,7 +25,6 @@ import socket
 import subprocess
 import sys
 import time
-import zlib
 from multiprocessing.connection import Connection
 from pathlib import Path
 
@@ -37,6 +36,7 @@ from tqdm.auto import tqdm
 
 from ._atomic import atomic_file
 from .methods import adapter_import_root, adapter_info, protocol_success, resolve_params
+from .methods.base import pair_seed
 from .pairs import open_pairs
 
 __all__ = [
@@ -71,11 +71,6 @@ PREDICTION_SCHEMA = pa.schema(
 PREDICTION_COLUMNS = tuple(PREDICTION_SCHEMA.names)
 
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
-
-
-def pair_seed(pair_id: str, method: str) -> int:
-    """A stable per-(pair, method) seed for methods that draw random numbers."""
-    return zlib.crc32(f"{method}:{pair_id}".encode())
 
 
 def _fd_or_none(stream):

@@ -41,16 +41,23 @@ nearest neighbours of returned features are computed outside the timed call.
 
 from __future__ import annotations
 
+import zlib
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-__all__ = ["API_VERSION", "MethodContext", "MethodResult", "protocol_success"]
+__all__ = ["API_VERSION", "MethodContext", "MethodResult", "pair_seed", "protocol_success"]
 
 #: Version of the adapter interface described above (an integer; a change that breaks
 #: existing adapters raises it).
 API_VERSION = 1
+
+
+def pair_seed(pair_id: str, method: str) -> int:
+    """A stable per-(pair, method) seed for methods that draw random numbers (the
+    ``seed`` of :class:`MethodContext`)."""
+    return zlib.crc32(f"{method}:{pair_id}".encode())
 
 
 @dataclass

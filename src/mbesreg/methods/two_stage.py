@@ -58,7 +58,7 @@ import time
 
 import numpy as np
 
-from .base import MethodContext, MethodResult, protocol_success, with_defaults
+from .base import MethodContext, MethodResult, pair_seed, protocol_success, with_defaults
 
 __all__ = ["DEFAULTS", "STAGES", "check_params", "load_model", "register", "stage_spec"]
 
@@ -199,8 +199,6 @@ def _run_stage(spec, src, ref, threads, context, model):
     seed = context.seed if context is not None else 0
     pair_id = context.pair_id if context is not None else ""
     if pair_id and spec["method"]:  # the seed the configured method gets on its own
-        from ..predict import pair_seed
-
         seed = pair_seed(pair_id, spec["method"])
     t0 = time.perf_counter()
     try:
