@@ -10,9 +10,9 @@ import zarr
 from mbesreg.cli import main as cli
 from mbesreg.evaluate import evaluate_file, read_predictions
 from mbesreg.export import ExportError, export_pairs
-from mbesreg.io.dotson import build_submaps_from_dotson, patch_paths, read_patch
+from mbesreg.io.dotson import patch_paths, read_patch
 from mbesreg.pairs import PairConfig, build_pairs, submap_points
-from mbesreg.submaps import SubmapWriter, open_submaps
+from mbesreg.submaps import SubmapWriter, build_submaps_from_dotson, open_submaps
 
 NPZ_KEYS = {"points_src", "points_ref", "T_ref_src_gt", "pair_id", "split", "overlap",
             "centroid", "index", "src_submap", "ref_submap"}  # fmt: skip

@@ -8,14 +8,14 @@ import pytest
 
 from mbesreg.cube import write_cube
 from mbesreg.io import ReaderError
-from mbesreg.io.dotson import (
-    PATCH_FOLDER,
-    build_submaps_from_dotson,
-    patch_paths,
-    read_patch,
-)
+from mbesreg.io.dotson import PATCH_FOLDER, patch_paths, read_patch
 from mbesreg.io.npy import NpyPingsReader
-from mbesreg.submaps import build_submaps, open_submaps, voxel_downsample
+from mbesreg.submaps import (
+    build_submaps,
+    build_submaps_from_dotson,
+    open_submaps,
+    voxel_downsample,
+)
 
 N_BEAMS = 12
 #: survey order as in DotsonEast: train files first, then test, then val.

@@ -13,11 +13,17 @@ its origin, concatenated; ``offsets`` (n_submaps + 1,) int64 so submap ``k`` is
 ``points[offsets[k]:offsets[k + 1]]``; ``origin`` (n_submaps, 3) float64; ``n_soundings``
 (n_submaps,) int64. Local float32 coordinates within ~300 m keep ~0.03 mm precision; the
 float64 origin keeps the absolute position exactly.
+
+:func:`build_submaps_from_dotson` writes the same outputs from the released DotsonEast patches
+(read by :mod:`mbesreg.io.dotson`), one submap per patch.
 """
 
 from __future__ import annotations
 
+import hashlib
 import math
+import re
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -26,13 +32,17 @@ import pandas as pd
 import zarr
 from tqdm.auto import tqdm
 
+from . import __version__
 from ._atomic import atomic_dir, atomic_file
 from .cube import SPLIT_NAMES, open_cube
+from .io.base import ReaderError
+from .io.dotson import DOTSON_EPSG, PATCH_FOLDER, patch_paths, read_patch
 
 __all__ = [
     "SubmapStore",
     "SubmapWriter",
     "build_submaps",
+    "build_submaps_from_dotson",
     "n_submaps_for",
     "open_submaps",
     "submap_starts",
@@ -288,6 +298,160 @@ def build_submaps(
             "pings_per_submap": pings_per_submap,
             "ping_step": ping_step,
             "cube_attrs": {k: v for k, v in cube.attrs.items() if k != "source_files"},
+        }
+    manifest = out.manifest
+    return manifest
+
+
+# -- the released DotsonEast patches ----------------------------------------------------
+
+#: The folder name of the released patches: pings per patch, beams, ping step, beam step.
+_DOTSON_FOLDER_RE = re.compile(r"^patches-(\d+)pings-(\d+)beams-(\d+)pings_step-(\d+)beams_step$")
+
+
+def _dotson_survey_order(first_files: dict[str, str], splits: Sequence[str]) -> list[str]:
+    """Splits in survey order: by the source file id of their first patch, when numeric."""
+    ids = {s: first_files.get(s, "") for s in splits}
+    if all(re.fullmatch(r"[0-9]+", v) for v in ids.values()):
+        return sorted(splits, key=lambda s: (int(ids[s]), SPLIT_NAMES.index(s)))
+    return list(splits)
+
+
+def build_submaps_from_dotson(
+    root: str | Path,
+    manifest_path: str | Path,
+    store_path: str | Path,
+    *,
+    voxel_size: float = 1.0,
+    splits: Sequence[str] = SPLIT_NAMES,
+    folder: str = PATCH_FOLDER,
+    progress: bool = True,
+) -> pd.DataFrame:
+    """Write the submaps stage output (as :func:`mbesreg.submaps.build_submaps`) from the
+    released DotsonEast patches under ``root``.
+
+    Each patch becomes one submap: elevation = -depth; ``origin`` = the float64 mean of the
+    patch's raw (finite) points; ``points`` = ``voxel_downsample(raw - origin, voxel_size)``
+    as float32. Patches are streamed one at a time (7263 train patches of ~35k points).
+    Submap ids run over the splits in the order ``train, val, test`` (as build_submaps),
+    each split in patch order.
+
+    Manifest columns are exactly build_submaps' (see :mod:`mbesreg.submaps`), filled as:
+
+    * ``index_in_split``: the patch index ``i``.
+    * ``ping_start``/``ping_end``: ``ping_id_start``/``ping_id_end`` plus a per-split offset
+      so ranges stay unique over the survey. The splits are laid end to end in survey order
+      (by the source file id of their first patch: train 12-76, test 77-84, val 85-95 for
+      DotsonEast; the order of ``splits`` when ids are not numeric), each taking the pings up
+      to its last patch's ``ping_id_end``; the offsets are stored in the zarr attributes
+      (``dotson.splits.<name>.ping_offset``) so the released ids are recoverable. They
+      differ from a whole-survey ping index by the < 20 trailing pings of a split that no
+      patch covers (not recorded in the release), and depend on which splits are built.
+    * ``n_soundings``: the patch's point count (rows with a non-finite value dropped).
+    * ``time_start``/``time_end``: NaN (the patches carry no time).
+    * ``file_start``: ``start_filename``; ``file_end``: the file of the patch's last ping
+      (``end_filename``, or ``start_filename`` when ``end_id_in_file == 0``, see
+      :attr:`DotsonPatch.last_filename`); the file id as text, "" if the key is absent.
+
+    Both outputs are written atomically. Raises :class:`ReaderError` (a ValueError) naming
+    the file or folder for a missing root or split folder, a split without patches, a
+    non-integer or non-consecutive stem, an unreadable patch, a patch without ``submap``
+    or with a wrong shape, and ValueError for an unknown split, an ``idx`` key that is not
+    the file's index, or ping ranges that do not increase with the patch index.
+    """
+    root = Path(root)
+    splits = list(splits)
+    if not splits:
+        raise ValueError("no split requested (choose from train, val, test)")
+    for s in splits:
+        if s not in SPLIT_NAMES:
+            raise ValueError(f"unknown split {s!r} (choose from {', '.join(SPLIT_NAMES)})")
+    if len(set(splits)) != len(splits):
+        raise ValueError(f"split listed twice in {splits}")
+    if not root.is_dir():
+        raise ReaderError(root, "DotsonEast root folder not found")
+    m = _DOTSON_FOLDER_RE.match(folder)
+    pings_per_submap = int(m.group(1)) if m else None
+    ping_step = int(m.group(3)) if m else None
+
+    order = [s for s in SPLIT_NAMES if s in splits]
+    files = {s: patch_paths(root, s, folder=folder) for s in order}
+
+    # pre-scan: first and last patch of each split give the survey order and the extents
+    first_file, extent = {}, {}
+    for s in order:
+        head = read_patch(files[s][0])
+        tail = read_patch(files[s][-1]) if len(files[s]) > 1 else head
+        first_file[s] = head.start_filename
+        extent[s] = tail.ping_id_end
+    offsets, acc = {}, 0
+    for s in _dotson_survey_order(first_file, order):
+        offsets[s] = acc
+        acc += extent[s]
+
+    total = sum(len(v) for v in files.values())
+    split_info = {}
+    with SubmapWriter(manifest_path, store_path, voxel_size=voxel_size, progress_total=total,
+                      progress=progress, desc="submaps (DotsonEast)") as out:  # fmt: skip
+        for s in order:
+            h = hashlib.sha256()
+            prev = None
+            for j, path in enumerate(files[s]):
+                patch = read_patch(path)
+                if patch.idx not in (-1, j):
+                    raise ValueError(f"{path}: its 'idx' key is {patch.idx}, not {j}")
+                if prev is not None and (
+                    patch.ping_id_start <= prev.ping_id_start
+                    or patch.ping_id_end <= prev.ping_id_end
+                ):
+                    raise ValueError(
+                        f"{path}: ping range {patch.ping_id_start}..{patch.ping_id_end} does "
+                        f"not follow {prev.path.name}'s {prev.ping_id_start}.."
+                        f"{prev.ping_id_end} (ranges must increase with the patch index)"
+                    )
+                if patch.ping_id_end > extent[s]:
+                    raise ValueError(
+                        f"{path}: ping_id_end {patch.ping_id_end} lies past the split's last "
+                        f"patch ({extent[s]})"
+                    )
+                h.update(f"{path.name} {patch.sha256}\n".encode())
+                out.add(
+                    patch.xyz,
+                    split=s,
+                    index_in_split=j,
+                    ping_start=offsets[s] + patch.ping_id_start,
+                    ping_end=offsets[s] + patch.ping_id_end,
+                    time_start=float("nan"),
+                    time_end=float("nan"),
+                    file_start=patch.start_filename,
+                    file_end=patch.last_filename,
+                )
+                prev = patch
+            split_info[s] = {
+                "n_patches": len(files[s]),
+                "ping_offset": offsets[s],
+                "ping_extent": extent[s],
+                "sha256_of_patches": h.hexdigest(),
+            }
+        out.attrs = {
+            "pings_per_submap": pings_per_submap,
+            "ping_step": ping_step,
+            "cube_attrs": {
+                "survey": "DotsonEast",
+                "sonar": "Kongsberg EM2040",
+                "crs": f"EPSG:{DOTSON_EPSG}",
+                "epsg": DOTSON_EPSG,
+                "z_convention": "elevation_up",
+                "split_names": list(SPLIT_NAMES),
+                "mbesreg_version": __version__,
+            },
+            "dotson": {
+                "folder": folder,
+                "source_dtype": "float32",
+                "note": "absolute UTM stored as float32 in the release: northing "
+                "quantised to 0.125 m",
+                "splits": split_info,
+            },
         }
     manifest = out.manifest
     return manifest

@@ -1,5 +1,5 @@
 """Shim: cut the cube into voxelised submaps (mbesreg.submaps.build_submaps), or read the
-released DotsonEast patches as submaps (mbesreg.io.dotson.build_submaps_from_dotson)."""
+released DotsonEast patches as submaps (mbesreg.submaps.build_submaps_from_dotson)."""
 
 from typing import TYPE_CHECKING
 
@@ -14,7 +14,7 @@ def main():
 
     p = json.loads(snakemake.params.submaps)
     if "dotson" in snakemake.input.keys():
-        from mbesreg.io.dotson import build_submaps_from_dotson
+        from mbesreg.submaps import build_submaps_from_dotson
 
         build_submaps_from_dotson(
             snakemake.input.dotson,
