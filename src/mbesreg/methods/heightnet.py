@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from mbesreg.learned.heightnet.params import POSE_DEFAULTS
 from mbesreg.methods._torch import torch_threads
 from mbesreg.methods.base import MethodContext, MethodResult, with_defaults
 
@@ -37,46 +38,8 @@ LEARNED = True
 FEATURE_BASED = True
 
 
-#: Registration parameters and their defaults (what they do: :mod:`mbesreg.learned.heightnet.pose`).
-DEFAULTS: dict = {
-    # descriptor matching of the occupied cells: mutual (mutual nearest neighbours), knn
-    # (the feature_knn nearest reference cells of every source cell) or both (hypotheses
-    # from each set, verified together)
-    "matching": "mutual",
-    "feature_knn": 3,
-    # ransac_4dof on the matched cells' keypoints (cell centre x, y; mean z)
-    "inlier_distance_m": 2.0,
-    "checker_horizontal_m": 2.0,
-    "checker_vertical_m": 1.0,
-    "min_separation_m": 10.0,
-    "inlier_cell_m": 4.0,
-    "confidence": 0.999,
-    "max_iterations": 100_000,
-    "min_inliers": 6,
-    # hypotheses: RANSAC reruns on the matches left over by the earlier ones; the one whose
-    # moved source cells agree best in height with the reference map (cells within
-    # verify_agree_m minus cells beyond verify_disagree_m) is kept; the first scoring
-    # confident_score or more ends the search (null: all n_hypotheses are drawn)
-    "n_hypotheses": 6,
-    "verify_agree_m": 0.5,
-    "verify_disagree_m": 1.5,
-    "confident_score": 450,
-    # fine stage: gicp_small from the coarse estimate (first fine_wide_iterations at
-    # fine_wide_distance_m, then up to fine_max_iterations at 1.5 m), or none; a fine step larger
-    # than fine_max_shift_m / fine_max_rotation_deg is rejected (the coarse estimate kept)
-    "fine": "gicp_small",
-    "fine_wide_distance_m": 4.0,
-    "fine_wide_iterations": 50,
-    "fine_max_iterations": 100,
-    "fine_max_shift_m": 10.0,
-    "fine_max_rotation_deg": 5.0,
-    # the navigation prior: gicp_small also registers from the identity (up to
-    # prior_max_iterations), and whichever final estimate agrees better with the reference
-    # heights is kept; none: the descriptors' estimate alone. The prior is not run where the
-    # descriptors' estimate scores confident_score or more (null: on every pair)
-    "prior": "gicp_small",
-    "prior_max_iterations": 300,
-}
+#: Registration parameters and their defaults (:mod:`mbesreg.learned.heightnet.params`).
+DEFAULTS: dict = dict(POSE_DEFAULTS)
 
 
 def _model(context: MethodContext | None):
@@ -143,8 +106,8 @@ def register(
 
 
 def load_model(path, params: dict | None = None, device: str = "auto"):
-    """The trained model for :func:`register` (:func:`mbesreg.learned.checkpoint.load_model`)."""
-    from mbesreg.learned.checkpoint import load_model as _load
+    """The trained model for :func:`register` (:func:`mbesreg.learned.weights.load_model`)."""
+    from mbesreg.learned.weights import load_model as _load
 
     return _load(path, device)
 

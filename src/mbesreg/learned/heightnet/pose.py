@@ -19,14 +19,14 @@ the true one, about 100 against 60, while the true one's heights agree in 100-40
 and disagree in 0-2.) No hypothesis with ``min_inliers`` inliers is a failure (``status
 "no_consensus"``, identity).
 
-Fine stage (``fine: gicp_small``): :func:`mbesreg.methods.gicp_small.register` on the
-source moved by the coarse estimate, composed as ``T_ref_src = T_fine @ T_coarse``; first
-up to ``fine_wide_iterations`` iterations with the correspondence distance
-``fine_wide_distance_m`` (the coarse estimate is only good to about a cell, 2 m, and
-1-3 deg), then up to ``fine_max_iterations`` at ``gicp_small``'s 1.5 m (its other
-parameters are its defaults). ``fine: none`` keeps the coarse estimate. The fine result is
-rejected (the coarse one kept, ``fine_rejected`` in the diagnostics) when GICP found no
-correspondences or moved the coarse estimate by more than ``fine_max_shift_m`` or
+Fine stage (``fine: gicp_small``): :func:`mbesreg.registration_gicp.align` (the
+``gicp_small`` method's GICP) on the source moved by the coarse estimate, composed as
+``T_ref_src = T_fine @ T_coarse``; first up to ``fine_wide_iterations`` iterations with the
+correspondence distance ``fine_wide_distance_m`` (the coarse estimate is only good to about
+a cell, 2 m, and 1-3 deg), then up to ``fine_max_iterations`` at ``gicp_small``'s 1.5 m (its
+other parameters are its defaults). ``fine: none`` keeps the coarse estimate. The fine
+result is rejected (the coarse one kept, ``fine_rejected`` in the diagnostics) when GICP
+found no correspondences or moved the coarse estimate by more than ``fine_max_shift_m`` or
 ``fine_max_rotation_deg``: from a correct coarse estimate GICP only polishes, and a large
 step means that it slid along the seafloor.
 
@@ -51,11 +51,13 @@ import time
 import numpy as np
 import torch
 
-from mbesreg.methods.heightnet import DEFAULTS as ADAPTER_DEFAULTS
 from mbesreg.registration4dof import ransac_4dof, yaw_deg_of
+from mbesreg.registration_gicp import DEFAULTS as GICP_DEFAULTS
+from mbesreg.registration_gicp import align as gicp_align
 
 from .infer import CellDescriptors, describe
 from .network import HeightNet
+from .params import POSE_DEFAULTS
 
 __all__ = [
     "POSE_DEFAULTS",
@@ -65,9 +67,6 @@ __all__ = [
     "match_cells",
     "register_pair",
 ]
-
-#: Pose parameters: the adapter's ``DEFAULTS`` (defined there, free of torch imports).
-POSE_DEFAULTS: dict = dict(ADAPTER_DEFAULTS)
 
 
 def match_cells(
@@ -204,23 +203,21 @@ def fine_pose(
         return T_coarse, {"fine": "none"}
     if params["fine"] != "gicp_small":
         raise ValueError(f"heightnet: fine must be 'gicp_small' or 'none', got {params['fine']!r}")
-    from mbesreg.methods import gicp_small
-
     src = np.asarray(points_src, dtype=np.float64) @ T_coarse[:3, :3].T + T_coarse[:3, 3]
     T_fine = np.eye(4)
     iterations = 0
     stages = []
     if int(params["fine_wide_iterations"]) > 0:  # pull in a cell-sized coarse error first
         stages.append((float(params["fine_wide_distance_m"]), int(params["fine_wide_iterations"])))
-    stages.append((float(gicp_small.DEFAULTS["max_correspondence_distance_m"]),
+    stages.append((float(GICP_DEFAULTS["max_correspondence_distance_m"]),
                    int(params["fine_max_iterations"])))  # fmt: skip
     status = "ok"
     for dist_m, max_it in stages:
         moved = src @ T_fine[:3, :3].T + T_fine[:3, 3]
-        gp = {**gicp_small.DEFAULTS, "max_correspondence_distance_m": dist_m,
+        gp = {**GICP_DEFAULTS, "max_correspondence_distance_m": dist_m,
               "max_iterations": max_it}  # fmt: skip
-        res = gicp_small.register(moved, points_ref, gp, threads=threads)
-        T_fine = np.asarray(res.T_ref_src_pred) @ T_fine
+        res = gicp_align(moved, points_ref, gp, threads=threads)
+        T_fine = np.asarray(res.T_ref_src) @ T_fine
         iterations += int(res.iterations or 0)
         status = res.status
         if status == "no_correspondences":
@@ -240,17 +237,15 @@ def _with_prior(points_src, points_ref, d_src, d_ref, T, status, params, threads
     """``(T_ref_src, status)``: the descriptors' final estimate or ``gicp_small`` from the
     identity, whichever agrees better in height; the prior is not run where the descriptors'
     estimate scores at least ``confident_score`` (module docstring); fills ``diag``."""
-    from mbesreg.methods import gicp_small
-
     if status == "ok":
         agree, disagree = height_agreement(d_src, d_ref, T, params)
         diag["descriptors_score"] = int(agree - disagree)
         if _confident(diag["descriptors_score"], params):
             diag.update({"chosen": "descriptors", "prior_status": "skipped"})
             return T, status
-    gp = {**gicp_small.DEFAULTS, "max_iterations": int(params["prior_max_iterations"])}
-    res = gicp_small.register(points_src, points_ref, gp, threads=threads)
-    T_prior = np.asarray(res.T_ref_src_pred)
+    gp = {**GICP_DEFAULTS, "max_iterations": int(params["prior_max_iterations"])}
+    res = gicp_align(points_src, points_ref, gp, threads=threads)
+    T_prior = np.asarray(res.T_ref_src)
     agree, disagree = height_agreement(d_src, d_ref, T_prior, params)
     prior_score = agree - disagree
     diag["prior_score"] = int(prior_score)
