@@ -6,6 +6,7 @@ import pytest
 import torch
 
 from mbesreg.learned import checkpoint as ckpt
+from mbesreg.learned import weights
 from mbesreg.learned.bathynn import BATHYNN_PROFILES, build_bathynn, count_parameters
 from mbesreg.learned.bathynn import model_from_arch as bathynn_from_arch
 from mbesreg.learned.bathynn.convert import (
@@ -208,7 +209,7 @@ def test_checkpoint_round_trip(tmp_path):
     torch.manual_seed(0)
     model = build_bathynn("tiny")
     path = ckpt.save_checkpoint(tmp_path / "m.pt", model)
-    for load in (load_any, ckpt.load_model):  # the adapter's loader, the shared dispatch
+    for load in (load_any, weights.load_model):  # the adapter's loader, the shared dispatch
         back = load(path)
         assert back.method == "bathynn" and back.profile == "tiny" and back.arch == model.arch
         a, b = model.state_dict(), back.state_dict()
@@ -228,7 +229,7 @@ def test_upstream_format_round_trip(tmp_path):
     assert set(from_upstream_state_dict(up)) == set(model.state_dict())
     path = tmp_path / "sin0627_19.pt"
     torch.save({"epoch": 19, "model_state_dict": up, "optimizer_state_dict": {}, "loss": 0.1}, path)
-    for back in (load_upstream_checkpoint(path), load_any(path), ckpt.load_model(path)):
+    for back in (load_upstream_checkpoint(path), load_any(path), weights.load_model(path)):
         a, b = model.state_dict(), back.state_dict()
         assert all(torch.equal(a[k], b[k]) for k in a)
     # a DataParallel prefix and PyG >= 2.1 BN names load too

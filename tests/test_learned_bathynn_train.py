@@ -12,8 +12,8 @@ from mbesreg.learned.bathynn import build_bathynn
 from mbesreg.learned.bathynn.convert import load_any, to_upstream_state_dict
 from mbesreg.learned.bathynn.loss import training_loss
 from mbesreg.learned.bathynn.recipe import DEFAULTS, BathyNNTrainer, resample_exact
-from mbesreg.learned.checkpoint import load_model
 from mbesreg.learned.data import ArrayPairs, make_synthetic_pair
+from mbesreg.learned.weights import load_model
 from mbesreg.methods import bathynn as adapter
 from mbesreg.methods.base import MethodContext
 

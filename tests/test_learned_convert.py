@@ -8,12 +8,13 @@ import types
 import pytest
 import torch
 
-from mbesreg.learned.checkpoint import ChecksumError, load_model, save_checkpoint, sha256_file
+from mbesreg.learned.checkpoint import ChecksumError, save_checkpoint, sha256_file
 from mbesreg.learned.convert import me_state_to_ours, model_from_me_checkpoint, ours_state_to_me
 from mbesreg.learned.data import make_synthetic_pair, voxelize
 from mbesreg.learned.dgr import DGRModel, build_dgr, correspondence_input, putative_correspondences
 from mbesreg.learned.fcgf import ResUNet, batched_input, build_fcgf, count_parameters
 from mbesreg.learned.sparse import HYPERCROSS, HYPERCUBE, SparseTensor
+from mbesreg.learned.weights import load_model
 
 # every test of this module on one torch thread (conftest.one_torch_thread)
 pytestmark = pytest.mark.usefixtures("one_torch_thread")

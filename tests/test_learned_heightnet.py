@@ -10,13 +10,15 @@ import torch
 from support import ROOT
 
 from mbesreg.learned import train as train_mod
-from mbesreg.learned.checkpoint import load_checkpoint, load_model, sha256_file
+from mbesreg.learned import trainer as trainer_mod
+from mbesreg.learned.checkpoint import load_checkpoint, sha256_file
 from mbesreg.learned.data import ArrayPairs, make_synthetic_pair
 from mbesreg.learned.heightnet import build_heightnet, count_parameters
 from mbesreg.learned.heightnet.loss import cell_correspondences, info_nce, pair_loss
 from mbesreg.learned.heightnet.pose import match_cells
 from mbesreg.learned.heightnet.raster import fit_plane, rasterize
 from mbesreg.learned.heightnet.recipe import rotate_pair
+from mbesreg.learned.weights import load_model
 from mbesreg.methods import MethodContext, adapter_info
 from mbesreg.methods import heightnet as adapter
 from mbesreg.zoo import check_profile, read_index
@@ -186,12 +188,12 @@ def test_training_is_deterministic_and_resumes(tmp_path, monkeypatch):
     assert all(math.isfinite(r["train_loss"]) and 0 <= r["val_ir"] <= 1 for r in log)
     assert {"val_fmr", "val_succ_rate"} <= set(log[0])
     out = tmp_path / "interrupted"
-    monkeypatch.setattr(train_mod, "_on_epoch_saved", _interrupt_after_epoch_1)
+    monkeypatch.setattr(trainer_mod, "_on_epoch_saved", _interrupt_after_epoch_1)
     with pytest.raises(_Interrupted):
         train_mod.train("heightnet", [train_pairs], val, out, SMALL, device="cpu",
                         progress=False)  # fmt: skip
     assert load_checkpoint(out / "checkpoint.partial.pt")["epoch"] == 1
-    monkeypatch.setattr(train_mod, "_on_epoch_saved", lambda epoch: None)
+    monkeypatch.setattr(trainer_mod, "_on_epoch_saved", lambda epoch: None)
     resumed = train_mod.train("heightnet", [train_pairs], val, out, SMALL, device="cpu",
                               progress=False)  # fmt: skip
     assert resumed["resumed_from_epoch"] == 1

@@ -210,7 +210,8 @@ def test_fork_layout_of_another_architecture_is_rejected(tiny):
 
 
 def test_checkpoint_round_trip(tiny, pair, tmp_path):
-    from mbesreg.learned.checkpoint import load_model, save_checkpoint
+    from mbesreg.learned.checkpoint import save_checkpoint
+    from mbesreg.learned.weights import load_model
 
     tiny.voxel_size_m = 1.0
     path = save_checkpoint(tmp_path / "predator.pt", tiny)

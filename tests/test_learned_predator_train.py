@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 import torch
 
-from mbesreg.learned.checkpoint import load_model
 from mbesreg.learned.data import ArrayPairs, make_synthetic_pair
 from mbesreg.learned.predator.ops import calibrate_neighbors
 from mbesreg.learned.train import default_params, train
+from mbesreg.learned.weights import load_model
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -96,14 +96,14 @@ def _interrupt_after_epoch_1(epoch):
 
 
 def test_resume_restores_the_saliency_switch(runs, tmp_path, monkeypatch):
-    import mbesreg.learned.train as train_mod
+    import mbesreg.learned.trainer as trainer_mod
 
     (full_run, _), train_set = runs
     val_set = _pairs([7, 8])
-    monkeypatch.setattr(train_mod, "_on_epoch_saved", _interrupt_after_epoch_1)
+    monkeypatch.setattr(trainer_mod, "_on_epoch_saved", _interrupt_after_epoch_1)
     with pytest.raises(_Interrupted):
         train("predator", train_set, val_set, tmp_path, PARAMS, seed=0, progress=False, threads=1)
-    monkeypatch.setattr(train_mod, "_on_epoch_saved", lambda epoch: None)
+    monkeypatch.setattr(trainer_mod, "_on_epoch_saved", lambda epoch: None)
     resumed = train(
         "predator", train_set, val_set, tmp_path, PARAMS, seed=0, progress=False, threads=1
     )

@@ -6,8 +6,9 @@ from importlib import import_module
 import pytest
 import torch
 
-from mbesreg.learned.checkpoint import LEARNED_PACKAGES, load_model, save_checkpoint
+from mbesreg.learned.checkpoint import LEARNED_PACKAGES, save_checkpoint
 from mbesreg.learned.train import RECIPES, TRAIN_DEFAULTS, Trainer, default_params, recipe
+from mbesreg.learned.weights import load_model
 from mbesreg.zoo import check_profile
 
 REQUIRED = {"epochs", "batch_size", "max_pairs_per_epoch", "max_points", "max_val_pairs"}

@@ -10,7 +10,7 @@ import pandas as pd
 import pytest
 import torch
 
-import mbesreg.learned.train as train_mod
+import mbesreg.learned.trainer as trainer_mod
 from mbesreg.learned.checkpoint import load_checkpoint
 from mbesreg.learned.data import ArrayPairs, ZarrPairs, as_pair_set, make_synthetic_pair
 from mbesreg.learned.train import default_params, resolve_device, resolve_params, train
@@ -126,14 +126,14 @@ def test_resume_after_interruption_gives_the_same_weights(tmp_path, monkeypatch,
         extra["fcgf_checkpoint"] = fcgf["checkpoint"]
     ref = train(method, [train_pairs], val, tmp_path / "ref", SMALL, progress=False, **extra)
     out = tmp_path / "interrupted"
-    monkeypatch.setattr(train_mod, "_on_epoch_saved", _interrupt_after_epoch_1)
+    monkeypatch.setattr(trainer_mod, "_on_epoch_saved", _interrupt_after_epoch_1)
     with pytest.raises(_Interrupted):
         train(method, [train_pairs], val, out, SMALL, progress=False, **extra)
     assert (out / "checkpoint.partial.pt").is_file()
     assert not (out / "checkpoint.pt").exists()
     partial = load_checkpoint(out / "checkpoint.partial.pt")
     assert partial["epoch"] == 1
-    monkeypatch.setattr(train_mod, "_on_epoch_saved", lambda epoch: None)
+    monkeypatch.setattr(trainer_mod, "_on_epoch_saved", lambda epoch: None)
     resumed = train(method, [train_pairs], val, out, SMALL, progress=False, **extra)
     assert resumed["resumed_from_epoch"] == 1
     assert not (out / "checkpoint.partial.pt").exists()
@@ -150,10 +150,10 @@ def test_resume_after_interruption_gives_the_same_weights(tmp_path, monkeypatch,
 def test_resume_with_a_different_configuration_raises(tmp_path, monkeypatch):
     pairs, val = ArrayPairs.from_pairs(_pairs(2)), _pairs(1, seed0=50)
     out = tmp_path / "run"
-    monkeypatch.setattr(train_mod, "_on_epoch_saved", _interrupt_after_epoch_1)
+    monkeypatch.setattr(trainer_mod, "_on_epoch_saved", _interrupt_after_epoch_1)
     with pytest.raises(_Interrupted):
         train("fcgf", [pairs], val, out, SMALL, progress=False)
-    monkeypatch.setattr(train_mod, "_on_epoch_saved", lambda epoch: None)
+    monkeypatch.setattr(trainer_mod, "_on_epoch_saved", lambda epoch: None)
     with pytest.raises(ValueError, match="different training configuration"):
         train("fcgf", [pairs], val, out, {**SMALL, "lr": 0.02}, progress=False)
 

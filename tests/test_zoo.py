@@ -12,9 +12,10 @@ import yaml
 from support import ROOT
 
 from mbesreg.cli import main as cli
-from mbesreg.learned.checkpoint import ChecksumError, load_model, sha256_file
+from mbesreg.learned.checkpoint import ChecksumError, sha256_file
 from mbesreg.learned.data import ArrayPairs, make_synthetic_pair
 from mbesreg.learned.train import train
+from mbesreg.learned.weights import load_model
 from mbesreg.methods import MethodContext, get_adapter
 from mbesreg.pipeline import import_weights
 from mbesreg.zoo import ZooError, check_profile, check_zoo, read_index, update_zoo

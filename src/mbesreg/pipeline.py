@@ -289,7 +289,7 @@ def import_weights(
     """
     import shutil
 
-    from .learned.checkpoint import load_model
+    from .learned.weights import load_model
 
     model = load_model(weights_path, "cpu", sha256=sha256)
     if profile:

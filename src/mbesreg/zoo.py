@@ -27,13 +27,8 @@ import numpy as np
 import torch
 
 from ._atomic import atomic_file
-from .learned.checkpoint import (
-    CHECKPOINT_FORMAT,
-    load_checkpoint,
-    load_model,
-    save_checkpoint,
-    sha256_file,
-)
+from .learned.checkpoint import CHECKPOINT_FORMAT, load_checkpoint, save_checkpoint, sha256_file
+from .learned.weights import load_model
 
 __all__ = [
     "INDEX_NAME",

@@ -11,24 +11,37 @@
   convolution on integer voxel coordinates with MinkowskiEngine's kernel layout;
 * :mod:`~mbesreg.learned.losses`: pieces the losses share (pairwise distances, weighted
   Procrustes, pose errors);
-* :mod:`~mbesreg.learned.checkpoint`: :func:`save_checkpoint`, :func:`load_model`;
+* :mod:`~mbesreg.learned.checkpoint`: our checkpoint format (:func:`save_checkpoint`,
+  ``load_checkpoint``);
+* :mod:`~mbesreg.learned.weights`: :func:`load_model`, any supported weights file as our
+  model (our checkpoints, and the authors' formats through the converters);
 * :mod:`~mbesreg.learned.convert`: MinkowskiEngine checkpoints onto our modules;
 * :mod:`~mbesreg.learned.data`: pair files, pairs drawn from submaps, synthetic pairs,
   voxelisation;
 * :mod:`~mbesreg.learned.ransac`: Open3D RANSAC/ICP wrappers, feature nearest neighbours.
 
 Everything runs on the CPU and, unchanged, on CUDA (models carry their device).
+
+The names below are imported on first use, so that a torch-free module of the package
+(:mod:`~mbesreg.learned.heightnet.params`) imports without torch.
 """
 
-from .checkpoint import load_model, save_checkpoint
-from .dgr import DGRModel, build_dgr
-from .fcgf import ResUNet, build_fcgf
+from importlib import import_module
 
-__all__ = [
-    "DGRModel",
-    "ResUNet",
-    "build_dgr",
-    "build_fcgf",
-    "load_model",
-    "save_checkpoint",
-]
+#: name -> the submodule that defines it.
+_EXPORTS = {
+    "DGRModel": "dgr",
+    "ResUNet": "fcgf",
+    "build_dgr": "dgr",
+    "build_fcgf": "fcgf",
+    "load_model": "weights",
+    "save_checkpoint": "checkpoint",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(import_module(f"{__name__}.{_EXPORTS[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

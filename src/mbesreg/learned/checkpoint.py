@@ -9,15 +9,17 @@ Our format (``torch.save`` of a dict, written to a temporary name then renamed):
      "rng_state": {...}, "voxel_size_m": float | None,   # the training voxel size
      ...extra}
 
-It holds only tensors and plain Python values. MinkowskiEngine FCGF/DGR checkpoints
-(``state_dict`` [+ ``state_dict_inlier``] and a pickled EasyDict ``config``) are converted
-by :mod:`mbesreg.learned.convert`, the Predator fork's ``state_dict`` (KPFCNN key names) by
-:mod:`mbesreg.learned.predator.convert`, an upstream BathyNN ``.pt``
-(``model_state_dict``) by :mod:`mbesreg.learned.bathynn.convert`. Every file is unpickled
-by :func:`mbesreg.safe_pickle.torch_load`: tensors, plain values, ``argparse.Namespace``
-and EasyDict (as a dict subclass, so easydict need not be installed) load, any other
-global is refused (:class:`~mbesreg.safe_pickle.RefusedGlobalError`, naming the file and
-the global) before it is called. ``sha256=`` pins a file (checked before it is read).
+It holds only tensors and plain Python values. :func:`mbesreg.learned.weights.load_model`
+turns a checkpoint dict into our model: ours directly; MinkowskiEngine FCGF/DGR checkpoints
+(``state_dict`` [+ ``state_dict_inlier``] and a pickled EasyDict ``config``) through
+:mod:`mbesreg.learned.convert`, the Predator fork's ``state_dict`` (KPFCNN key names)
+through :mod:`mbesreg.learned.predator.convert`, an upstream BathyNN ``.pt``
+(``model_state_dict``) through :mod:`mbesreg.learned.bathynn.convert`. Every file is
+unpickled by :func:`mbesreg.safe_pickle.torch_load`: tensors, plain values,
+``argparse.Namespace`` and EasyDict (as a dict subclass, so easydict need not be installed)
+load, any other global is refused (:class:`~mbesreg.safe_pickle.RefusedGlobalError`, naming
+the file and the global) before it is called. ``sha256=`` pins a file (checked before it is
+read).
 """
 
 from __future__ import annotations
@@ -37,8 +39,6 @@ __all__ = [
     "LEARNED_PACKAGES",
     "ChecksumError",
     "load_checkpoint",
-    "load_model",
-    "model_from_payload",
     "model_voxel_size",
     "save_checkpoint",
     "sha256_file",
@@ -46,7 +46,8 @@ __all__ = [
 
 CHECKPOINT_FORMAT = "mbesreg.learned/1"
 
-#: Methods whose checkpoints this module rebuilds (each a package under mbesreg.learned).
+#: Methods with checkpoints of our format, each a package under mbesreg.learned that rebuilds
+#: its model (:func:`mbesreg.learned.weights.model_from_payload`).
 LEARNED_PACKAGES = ("fcgf", "dgr", "predator", "bathynn", "heightnet")
 
 
@@ -114,82 +115,6 @@ def load_checkpoint(path: str | Path, *, sha256: str | None = None) -> dict:
     if not isinstance(obj, dict):
         raise ValueError(f"{path}: not a checkpoint dict (got {type(obj).__name__})")
     return obj
-
-
-def model_from_payload(payload: dict, *, state_key: str = "model_state") -> nn.Module:
-    """Rebuild our model from a checkpoint dict of our format (weights from ``state_key``).
-
-    The method's package (``mbesreg.learned.<method>``) rebuilds the modules from the
-    recorded ``arch`` with its ``model_from_arch(arch, profile)``; weights load strictly.
-    """
-    from importlib import import_module
-
-    method = payload["method"]
-    if method not in LEARNED_PACKAGES:
-        raise ValueError(f"unknown method {method!r} in checkpoint")
-    package = import_module(f"mbesreg.learned.{method}")
-    model = package.model_from_arch(payload["arch"], profile=payload.get("profile", "custom"))
-    try:
-        model.load_state_dict(payload[state_key], strict=True)
-    except RuntimeError as e:
-        raise ValueError(f"weights do not fit the {method} architecture they record: {e}") from e
-    return model
-
-
-def load_model(
-    path: str | Path, device: str | torch.device = "cpu", *, sha256: str | None = None
-) -> nn.Module:
-    """Load a model object (FCGF :class:`~mbesreg.learned.fcgf.ResUNet`,
-    :class:`~mbesreg.learned.dgr.DGRModel`, Predator, BathyNN, HeightNet) from our checkpoint or one
-    of the authors' formats (see the module docstring).
-
-    Args:
-        path: the weights file.
-        device: where to put the model (``"cpu"``, ``"cuda"``, ``"auto"``).
-        sha256: expected hex digest; a mismatch raises :class:`ChecksumError` naming the file.
-
-    The model is returned in eval mode with ``method``, ``profile``, ``voxel_size_m`` (the
-    voxel size it was trained at, metres; ``None`` when the file does not record it),
-    ``weights_path`` and ``weights_sha256`` attributes.
-    """
-    from .convert import model_from_me_checkpoint
-
-    payload = load_checkpoint(path, sha256=sha256)
-    if payload.get("format") == CHECKPOINT_FORMAT:
-        try:
-            model = model_from_payload(payload)
-        except ValueError as e:
-            raise ValueError(f"{path}: {e}") from e
-    elif "state_dict" in payload and _is_predator_fork(payload["state_dict"]):
-        from .predator.convert import model_from_fork_checkpoint
-
-        model = model_from_fork_checkpoint(payload)  # OverlapPredator's KPFCNN keys
-    elif "state_dict" in payload:
-        model = model_from_me_checkpoint(payload)
-    elif "model_state_dict" in payload:
-        from .bathynn.convert import model_from_upstream
-
-        model = model_from_upstream(payload)  # upstream BathyNN .pt (Matcher keys)
-    else:
-        raise ValueError(
-            f"{path}: not a checkpoint of ours, nor a MinkowskiEngine FCGF/DGR, Predator-fork or "
-            "upstream BathyNN one"
-        )
-    if str(device) == "auto":
-        device = "cuda" if torch.cuda.is_available() else "cpu"
-    model = model.to(torch.device(device))
-    model.eval()
-    model.voxel_size_m = payload.get("voxel_size_m")
-    model.weights_path = str(path)
-    model.weights_sha256 = sha256 or sha256_file(path)
-    return model
-
-
-def _is_predator_fork(state) -> bool:
-    """Whether a ``state_dict`` is the Predator fork's (KPFCNN key names)."""
-    from .predator.convert import is_fork_state_dict
-
-    return isinstance(state, dict) and is_fork_state_dict(state)
 
 
 def model_voxel_size(model: nn.Module, requested: float | None, *, method: str) -> float:

@@ -127,7 +127,7 @@ def register(
 
 def load_model(path, params: dict | None = None, device: str = "auto"):
     """The trained model for :func:`register`: our checkpoint
-    (:func:`mbesreg.learned.checkpoint.load_model`) or the upstream ``.pt`` format
+    (:func:`mbesreg.learned.weights.load_model`) or the upstream ``.pt`` format
     (:func:`mbesreg.learned.bathynn.convert.load_upstream_checkpoint`)."""
     from mbesreg.learned.bathynn.convert import load_any
 

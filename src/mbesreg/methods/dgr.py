@@ -99,7 +99,7 @@ def register(
 
 def load_model(path, params: dict | None = None, device: str = "auto"):
     """The trained DGR model (frozen FCGF inside) for :func:`register`."""
-    from mbesreg.learned.checkpoint import load_model as _load
+    from mbesreg.learned.weights import load_model as _load
 
     return _load(path, device)
 

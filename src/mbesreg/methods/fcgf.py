@@ -114,7 +114,7 @@ def register(
 
 def load_model(path, params: dict | None = None, device: str = "auto"):
     """The trained model for :func:`register` (the workflow's worker calls this once)."""
-    from mbesreg.learned.checkpoint import load_model as _load
+    from mbesreg.learned.weights import load_model as _load
 
     return _load(path, device)
 

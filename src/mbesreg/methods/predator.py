@@ -176,10 +176,10 @@ def register(
 
 
 def load_model(path, params: dict | None = None, device: str = "auto"):
-    """A Predator for :func:`register` (:func:`mbesreg.learned.checkpoint.load_model`: our
+    """A Predator for :func:`register` (:func:`mbesreg.learned.weights.load_model`: our
     checkpoint, or the fork's ``state_dict`` with its KPFCNN key names, converted with our
     neighbour caps). ``ValueError`` for weights that are not a Predator's."""
-    from mbesreg.learned.checkpoint import load_model as _load
+    from mbesreg.learned.weights import load_model as _load
 
     model = _load(path, device)
     if getattr(model, "method", None) != "predator":

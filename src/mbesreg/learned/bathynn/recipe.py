@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from ..ransac import mutual_nn_torch
-from ..train import Trainer, nan_low
+from ..trainer import Trainer, nan_low
 from .infer import extract
 from .loss import LOSS_DEFAULTS, training_loss
 from .network import BathyNN, build_bathynn

@@ -26,7 +26,7 @@ from ..data import subsample
 from ..fcgf.network import extract_features
 from ..losses import rotation_error_rad, translation_error_m, weighted_procrustes
 from ..ransac import feature_nearest_neighbours
-from ..train import Trainer, nan_low, point_mutual_nn
+from ..trainer import Trainer, nan_low, point_mutual_nn
 from .loss import inlier_bce_loss, procrustes_loss
 from .network import DGRModel, build_dgr, correspondence_input
 

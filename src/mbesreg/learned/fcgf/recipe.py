@@ -22,8 +22,7 @@ import numpy as np
 import torch
 
 from ..data import ground_truth_matches, subsample, voxelize
-from ..dgr.network import DGRModel
-from ..train import Trainer, nan_low, point_mutual_nn
+from ..trainer import Trainer, nan_low, point_mutual_nn
 from .loss import hardest_contrastive_loss
 from .network import batched_input, build_fcgf, extract_features
 
@@ -89,7 +88,7 @@ class FCGFTrainer(Trainer):
     def build(self, init_model) -> None:
         p = self.p
         model = build_fcgf(p["profile"], bn_momentum=p["bn_momentum"])
-        if isinstance(init_model, DGRModel):
+        if getattr(init_model, "method", None) == "dgr":  # a DGR model: its FCGF
             init_model = init_model.fcgf
         if init_model is not None:
             if init_model.arch["channels"] != model.arch["channels"] or (

@@ -31,7 +31,7 @@ import numpy as np
 import torch
 
 from ..data import subsample
-from ..train import Trainer, nan_low
+from ..trainer import Trainer, nan_low
 from .infer import describe
 from .loss import LOSS_DEFAULTS, pair_loss
 from .network import HeightNet, build_heightnet

@@ -38,7 +38,7 @@ import torch
 
 from ..data import ground_truth_matches, subsample
 from ..ransac import mutual_nn_torch
-from ..train import Trainer, nan_low
+from ..trainer import Trainer, nan_low
 from .loss import predator_loss
 from .network import build_predator
 from .ops import calibrate_neighbors
