@@ -5,7 +5,7 @@
 #   make benchmark  install if needed, then the default benchmark (snakemake --cores 2)
 #   make bench      install if needed, then the performance benchmarks under benchmarks/
 #   make models     install if needed, then retrain the model zoo (models/) from scratch
-#   make lint       ruff, snakefmt --check and snakemake --lint
+#   make lint       ruff, snakefmt --check, snakemake --lint and the import contract (lint-imports)
 
 VENV ?= .venv
 PYTHON ?= $(shell command -v python3.11 || command -v python3)
@@ -88,6 +88,7 @@ lint: install
 	$(BIN)/ruff format --check .
 	$(BIN)/snakefmt --check .
 	$(BIN)/snakemake --lint --cores 1
+	$(BIN)/lint-imports
 
 format: install
 	$(BIN)/ruff check --fix .
