@@ -1,5 +1,7 @@
-"""The documentation stays true to the code: every config key, adapter parameter and
-training parameter is documented in config/README.md; the README's commands exist."""
+"""The documentation stays true to the code: every config key (by its full path, both ways:
+the schema's and the shipped configs' keys are documented, every documented key exists),
+adapter parameter and training parameter is documented in config/README.md; the README's
+commands exist."""
 
 from __future__ import annotations
 
@@ -10,6 +12,7 @@ import pytest
 import yaml
 from support import ROOT
 
+from mbesreg.config import SCHEMA_PATH
 from mbesreg.learned.train import TRAIN_DEFAULTS
 from mbesreg.methods import ADAPTERS, get_adapter
 
@@ -17,22 +20,134 @@ CONFIG_README = (ROOT / "config" / "README.md").read_text()
 README = (ROOT / "README.md").read_text()
 
 
-def _schema_keys(props: dict, defs: dict, prefix: str = "") -> list[str]:
+#: The header of config/README.md's key tables.
+_KEY_TABLE = re.compile(r"^\| key \| default \| meaning \|$")
+#: A paragraph naming the parent of the next key table's relative keys, e.g.
+#: "`simulator.procedural` (the seafloor, ...):".
+_PREFIX_LINE = re.compile(r"^`([\w.{},]+)`[^`]*:$")
+
+
+def _expand(path: str) -> list[str]:
+    """``a.{x,y}.b`` -> ``["a.x.b", "a.y.b"]`` (any number of brace groups)."""
+    m = re.search(r"\{([^}]*)\}", path)
+    if m is None:
+        return [path]
+    return [q for alt in m.group(1).split(",")
+            for q in _expand(path[: m.start()] + alt + path[m.end():])]  # fmt: skip
+
+
+def _row_keys(cell: str, prefixes: list[str]) -> list[str]:
+    """Full key paths of one key-table row's first cell: each backticked name, relative to
+    the table's prefix if it has one; without one, a name without a dot after the first
+    is a sibling of the first (`` `pairs.rot_max_z_deg`, `trans_max_m` ``)."""
+    names = re.findall(r"`([^`]+)`", cell)
+    parent = names[0].rsplit(".", 1)[0] if names and "." in names[0] else ""
     keys = []
-    for k, v in props.items():
-        if "$ref" in v:
-            v = {**defs[v["$ref"].split("/")[-1]], **v}
-        keys.append(prefix + k)
-        if v.get("type") == "object" and "properties" in v:
-            keys += _schema_keys(v["properties"], defs, prefix + k + ".")
+    for i, name in enumerate(names):
+        if prefixes:
+            full = [f"{pre}.{name}" for pre in prefixes]
+        elif i > 0 and "." not in name and parent:
+            full = [f"{parent}.{name}"]
+        else:
+            full = [name]
+        keys += [k for f in full for k in _expand(f)]
     return keys
 
 
-def test_every_config_key_is_documented():
-    schema = yaml.safe_load((ROOT / "src" / "mbesreg" / "config.schema.yaml").read_text())
-    missing = [k for k in _schema_keys(schema["properties"], schema["$defs"])
-               if k.rsplit(".", 1)[-1] not in CONFIG_README]  # fmt: skip
-    assert not missing, missing
+def documented_keys(text: str) -> set[str]:
+    """Every config key path config/README.md documents: the backticked names of its
+    section headings (``## `survey```) and the first cells of its key tables."""
+    keys: set[str] = set()
+    lines = text.splitlines()
+    prose = ""
+    i = 0
+    while i < len(lines):
+        line = lines[i]
+        if line.startswith("#"):
+            keys.update(re.findall(r"`([^`]+)`", line.split("(", 1)[0]))
+        if _KEY_TABLE.match(line):
+            m = _PREFIX_LINE.match(prose)
+            prefixes = _expand(m.group(1)) if m else []
+            i += 2  # the header and its |---| line
+            while i < len(lines) and lines[i].startswith("| "):
+                keys.update(_row_keys(lines[i].split("|")[1], prefixes))
+                i += 1
+            continue
+        if line.strip() and not line.startswith("|"):
+            prose = line.strip()
+        i += 1
+    return keys
+
+
+def schema_keys(schema: dict) -> tuple[set[str], set[str]]:
+    """``(every key path, the leaf paths)`` of the config schema (``$ref`` resolved); an
+    object whose keys are free names (``methods``) is a leaf."""
+    defs = schema.get("$defs", {})
+    paths: set[str] = set()
+    leaves: set[str] = set()
+
+    def walk(props: dict, prefix: str) -> None:
+        for k, v in props.items():
+            if "$ref" in v:
+                v = {**defs[v["$ref"].split("/")[-1]], **v}
+            paths.add(prefix + k)
+            if "properties" in v:
+                walk(v["properties"], prefix + k + ".")
+            else:
+                leaves.add(prefix + k)
+
+    walk(schema["properties"], "")
+    return paths, leaves
+
+
+def config_keys(config: dict, prefix: str = "") -> tuple[set[str], set[str]]:
+    """``(every key path, the leaf paths)`` of a config file: a mapping's keys are paths
+    (an empty one has no leaves), what is under ``methods`` is method names."""
+    paths, leaves = set(), set()
+    for k, v in config.items():
+        path = prefix + str(k)
+        paths.add(path)
+        if isinstance(v, dict) and path != "methods":
+            sub_paths, sub_leaves = config_keys(v, path + ".")
+            paths |= sub_paths
+            leaves |= sub_leaves
+        else:
+            leaves.add(path)
+    return paths, leaves
+
+
+SCHEMA = yaml.safe_load(SCHEMA_PATH.read_text())
+DOCUMENTED = documented_keys(CONFIG_README)
+
+
+def test_the_key_parser_reads_config_readmes_forms():
+    text = (
+        "## `a`, `b` (section)\n\n| key | default | meaning |\n|---|---|---|\n"
+        "| `a.x`, `y`, `a.z.{p,q}` | | |\n\n`b.c` (a group):\n\n"
+        "| key | default | meaning |\n|---|---|---|\n| `u`, `v` | `1` | |\n"
+    )
+    assert documented_keys(text) == {"a", "b", "a.x", "a.y", "a.z.p", "a.z.q", "b.c.u", "b.c.v"}
+
+
+def test_every_schema_key_is_documented_by_its_full_path():
+    _, leaves = schema_keys(SCHEMA)
+    missing = sorted(leaves - DOCUMENTED)
+    assert not missing, f"config/README.md does not document: {missing}"
+
+
+def test_every_documented_key_is_in_the_schema():
+    paths, _ = schema_keys(SCHEMA)
+    unknown = sorted(DOCUMENTED - paths)
+    assert not unknown, f"config/README.md documents keys the schema does not have: {unknown}"
+
+
+@pytest.mark.parametrize("name", sorted(p.name for p in (ROOT / "config").glob("*.yaml")))
+def test_every_key_of_the_shipped_configs_is_in_the_schema_and_documented(name):
+    paths, leaves = config_keys(yaml.safe_load((ROOT / "config" / name).read_text()))
+    unknown = sorted(paths - schema_keys(SCHEMA)[0])
+    assert not unknown, f"config/{name}: keys the schema does not have {unknown}"
+    missing = sorted(leaves - DOCUMENTED)
+    assert not missing, f"config/{name}: undocumented keys {missing}"
 
 
 @pytest.mark.parametrize("adapter", sorted(ADAPTERS))
