@@ -2,14 +2,14 @@
 
 Runs each benchmark script in its own process, one after the other (each measures its
 baseline in the same run, single-threaded where it compares methods): the metrics
-(bench_metrics), GICP (bench_gicp), the 4-DoF RANSAC (bench_fpfh_4dof), the opt-in stall
-stop of Open3D's ICP/GICP (bench_open3d_stall, 4 pairs per level; information), the whole
-pipeline (bench_pipeline, from the last default run; ``--run`` to run it first), the
-full-profile learned models' memory (bench_memory) and one FCGF training step against the
+(bench_metrics), GICP (bench_gicp), the 4-DoF RANSAC (bench_fpfh_4dof), the whole pipeline
+(bench_pipeline, from the last default run; ``--run`` to run it first), the full-profile
+learned models' memory (bench_memory) and one FCGF training step against the
 pre-optimisation sparse convolution (bench_fcgf_step, 2 threads), and the learned methods'
 targets on the last default run (bench_learning --targets: the model zoo's models; its
-training runs are separate). Prints their target lines and a closing count; exits non-zero
-when any target is missed.
+training runs are separate). Every ``bench_*.py`` script here has a target and is listed in
+:data:`BENCHES`. Prints their target lines and a closing count; exits non-zero when any
+target is missed.
 """
 
 from __future__ import annotations
@@ -27,14 +27,13 @@ BENCHES = (
     "bench_metrics",
     "bench_gicp",
     "bench_fpfh_4dof",
-    "bench_open3d_stall",
     "bench_pipeline",
     "bench_memory",
     "bench_fcgf_step",
     "bench_learning",
 )
 #: Extra arguments per script.
-ARGS = {"bench_open3d_stall": ["--pairs", "4"], "bench_learning": ["--targets"]}
+ARGS = {"bench_learning": ["--targets"]}
 
 
 def main(argv=None) -> int:

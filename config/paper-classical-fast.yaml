@@ -11,7 +11,7 @@
 # iterations unless Open3D's own fitness / RMSE test of 1e-6 ends them, which it rarely does
 # on noisy bathymetry for these two). Point-to-point ICP is left as it is: Open3D's test already ends it early, and the
 # chunks would only make it slower. Agreement with the faithful run, measured on a sample of
-# these pairs (benchmarks/bench_open3d_stall.py): docs/decisions/stall-test.md.
+# these pairs: docs/decisions/stall-test.md.
 survey:
   name: dotson-sim-paper-classical-fast
 

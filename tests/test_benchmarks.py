@@ -114,3 +114,14 @@ def test_fcgf_step_baseline_and_new_convolution_agree():
     s = bench_fcgf_step.summarize(res)
     assert s["ratio"] == pytest.approx(s["baseline"]["median"] / s["new"]["median"])
     assert not torch.are_deterministic_algorithms_enabled()  # restored
+
+
+def test_run_all_runs_every_benchmark_script():
+    """``make bench`` runs every ``bench_*.py`` script of the folder (each has a target), and
+    names no script that is not there."""
+    import run_all
+
+    here = Path(run_all.__file__).parent
+    scripts = sorted(p.stem for p in here.glob("bench_*.py"))
+    assert sorted(run_all.BENCHES) == scripts
+    assert set(run_all.ARGS) <= set(run_all.BENCHES)

@@ -17,7 +17,7 @@ logged the validation triplet loss only.
 Profiles: ``tiny`` (2000-point clouds, 128 keypoints, lr 1e-3, 2 epochs of 8 pairs: seconds,
 for tests and CI); ``cpu`` (the full network from scratch on a CPU: 7000 points, lr 1e-3,
 batch 4, 10 epochs of 64 pairs, 8 validation pairs; measured on one thread of the shared
-2-core machine (``benchmarks/bench_bathynn_cost.py``): 1.2-1.7 s per training pair at batch
+2-core machine (``docs/decisions/learned-cpu-cost.md``): 1.2-1.7 s per training pair at batch
 1, 2.3 s per pair at batch 4, 1.6-2.4 s per validation pair, so under 30 min); ``full``
 (the fork's, for a GPU).
 """

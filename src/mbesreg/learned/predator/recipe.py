@@ -25,7 +25,7 @@ the other recipes; ``tiny`` and ``cpu``).
 Profiles: ``tiny`` (1/8 width, 2 epochs of 8 pairs of 2000 points, 4 validation pairs; for
 tests and CI), ``cpu`` (1/4 width, 10 epochs of 48 pairs of 7000 points, lr 0.005: 2.5 s a
 step on one thread, about 2 minutes an epoch plus validation; see
-``benchmarks/bench_predator_cost.py``) and ``full`` (the paper's, for a GPU: 6.5 s a step
+``docs/decisions/learned-cpu-cost.md``) and ``full`` (the paper's, for a GPU: 6.5 s a step
 on one CPU thread).
 """
 
