@@ -1,4 +1,4 @@
-"""gicp_small against Open3D's gicp on the default test pairs (performance target 2).
+"""gicp_small against Open3D's gicp on the default test pairs: time and recall.
 
 Run as ``.venv/bin/python benchmarks/bench_gicp.py [--pairs N]``: both methods, with the
 config's (the authors') parameters, single-threaded, on the same pairs (every level of the

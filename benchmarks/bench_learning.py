@@ -10,7 +10,8 @@ success and inlier precision); the curves are drawn against the wall-clock train
 as a reference line). At the end each trained model registers the default survey's test
 pairs (``results/dotson-sim``, every level) through the benchmark's own runner and metrics:
 test IR, FMR and recall per level, printed as a markdown table (the README's), with the
-issue's targets as one line each (FPFH's and GICP's figures from the default run's metrics).
+learned methods' targets as one line each (FPFH's and GICP's figures from the default run's
+metrics).
 
     python benchmarks/bench_learning.py                       # the recipes (cpu profiles)
     python benchmarks/bench_learning.py --variant 'fcgf-1m:fcgf:{"voxel_size_m": 1.0}' ...
@@ -308,7 +309,7 @@ ZOO_METHODS = (
     "bathynn",
     "bathynn_4dof",
 )
-#: The default config's classical methods (the moonshot's references).
+#: The default config's classical methods (the references of :func:`above_every_classical`).
 CLASSICAL_METHODS = ("icp_p2p", "icp_p2plane", "gicp", "gicp_small", "fpfh", "fpfh_4dof")
 
 
@@ -325,8 +326,9 @@ def reference_scores(methods=("fpfh", "gicp")) -> pd.DataFrame:
 
 
 def targets(table: pd.DataFrame, ref: pd.DataFrame, classical: pd.DataFrame | None = None):
-    """The issue's targets, measured on the default test pairs (``classical``: every
-    classical method's scores, for the moonshot line; none: no such line)."""
+    """The learned methods' targets, measured on the default test pairs (``classical``:
+    every classical method's scores, for the :func:`above_every_classical` line; none: no
+    such line)."""
     out = []
 
     if ref.empty:
@@ -352,11 +354,11 @@ def targets(table: pd.DataFrame, ref: pd.DataFrame, classical: pd.DataFrame | No
                     "unit": "%", "goal": f">= GICP's {g:.1f} %", "ok": best >= g,
                     "detail": "recall over all test pairs of the level"})  # fmt: skip
     if classical is not None and not classical.empty:
-        out.append(moonshot(table, classical))
+        out.append(above_every_classical(table, classical))
     return out
 
 
-def moonshot(table: pd.DataFrame, classical: pd.DataFrame) -> dict:
+def above_every_classical(table: pd.DataFrame, classical: pd.DataFrame) -> dict:
     """A learned method whose recall is above every classical method's at every level
     (level counts where the best classical method already recalls 100 %): the learned
     method with the largest smallest margin, and that margin (points)."""
@@ -378,7 +380,7 @@ def moonshot(table: pd.DataFrame, classical: pd.DataFrame) -> dict:
         f"{int(eo * 100)} %: {d:+.1f}" for eo, (d, _) in zip(levels, ms, strict=True)
     )
     return {
-        "target": "moonshot: a learned method above every classical one at every level",
+        "target": "a learned method above every classical one at every level",
         "value": min(d for d, _ in ms),
         "unit": "points",
         "goal": "> 0 (or level at 100 %)",

@@ -1,5 +1,5 @@
-"""Peak memory (RSS) of the jobs whose memory does not follow from the default run
-(performance target 5, at paper scale).
+"""Peak memory (RSS) at paper scale of the jobs whose memory does not follow from the
+default run (target: under 2 GB each).
 
 Run as ``.venv/bin/python benchmarks/bench_memory.py [--results DIR]``.
 

@@ -1,5 +1,4 @@
-"""The whole default benchmark: wall time, peak memory, and the paper-scale estimate
-(performance targets 4 and 5).
+"""The whole default benchmark: wall time, peak memory, and the paper-scale estimate.
 
 Run as ``.venv/bin/python benchmarks/bench_pipeline.py [--run] [--results DIR] [--rules]``.
 With ``--run`` it first runs the default benchmark (``snakemake --cores 2`` on

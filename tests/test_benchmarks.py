@@ -89,7 +89,7 @@ def test_learning_variants_summary_and_targets():
     assert got["fcgf FMR at 50 %"] == (50.0, True)
     assert got["best learned recall at 50 % vs GICP"] == (50.0, False)  # GICP 100 %
     assert got["best learned recall at 30 % vs GICP"] == (100.0, True)  # GICP 50 %
-    # the moonshot: above every classical method at every level, level only at 100 %
+    # a learned method above every classical one at every level (level only at 100 %)
     classical = bench_learning.summarize({
         "gicp": per_pair([0.0] * 4, [True, False, False, True]),  # 50 % / 50 %
         "fpfh_4dof": per_pair([0.0] * 4, [True, True, False, False]),  # 100 % / 0 %
@@ -98,10 +98,11 @@ def test_learning_variants_summary_and_targets():
         "a": per_pair([0.0] * 4, [True, True, True, True]),  # 100 / 100: level at 100, above
         "b": per_pair([0.0] * 4, [True, False, True, True]),  # 50 / 100: below at 50 %
     })  # fmt: skip
-    moon = bench_learning.moonshot(learned, classical)
-    assert moon["ok"] and moon["value"] == 0.0 and moon["detail"].startswith("a minus")
-    assert "30 %: +50.0" in moon["detail"] and "50 %: +0.0" in moon["detail"]
-    assert not bench_learning.moonshot(learned[learned["method"] == "b"], classical)["ok"]
+    above = bench_learning.above_every_classical(learned, classical)
+    assert above["ok"] and above["value"] == 0.0 and above["detail"].startswith("a minus")
+    assert "30 %: +50.0" in above["detail"] and "50 %: +0.0" in above["detail"]
+    only_b = learned[learned["method"] == "b"]
+    assert not bench_learning.above_every_classical(only_b, classical)["ok"]
 
 
 def test_fcgf_step_baseline_and_new_convolution_agree():

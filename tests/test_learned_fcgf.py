@@ -188,7 +188,8 @@ def test_adapter_recovers_known_transform(overfit):
 
 
 def test_adapter_4dof_ransac_option(overfit):
-    """The performance issue's 4-DoF RANSAC on the learned features (2-point samples)."""
+    """The 4-DoF RANSAC (:mod:`mbesreg.registration4dof`) on the learned features (2-point
+    samples)."""
     pair, _, model = overfit
     res = fcgf_method.register(
         pair.points_src,
