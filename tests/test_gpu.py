@@ -58,7 +58,7 @@ def fcgf_full(dev, pair):
 
     torch.manual_seed(0)
     model = build_fcgf("full").to(dev)
-    assert count_parameters(model) == 8_752_288
+    assert count_parameters(model) == 8_753_408
     return model
 
 
