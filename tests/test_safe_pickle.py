@@ -27,7 +27,8 @@ from support import ROOT, authors_pair, save_results, write_dotson_release
 
 from mbesreg.authors import AuthorsResultsError, read_authors_results
 from mbesreg.cli import main as cli
-from mbesreg.learned.checkpoint import load_checkpoint, load_model, sha256_file
+from mbesreg.learned.checkpoint import load_checkpoint, sha256_file
+from mbesreg.learned.weights import load_model
 from mbesreg.safe_pickle import (
     ALLOWED_GLOBALS,
     AttrDict,
