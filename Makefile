@@ -1,6 +1,7 @@
 # mbesreg: set-up, tests and the benchmark in three commands.
 #   make install    create $(VENV), system packages, the project (editable, with dev extras)
-#   make test       install if needed, then the whole test suite
+#   make test       install if needed, then the whole test suite (prints the 20 slowest tests)
+#   make test-fast  install if needed, then the tests not marked slow (a few minutes on 2 cores)
 #   make test-install  `pip install .` (not editable) into a fresh venv, then the CLI from it
 #   make benchmark  install if needed, then the default benchmark (snakemake --cores 2)
 #   make bench      install if needed, then the performance benchmarks under benchmarks/
@@ -14,7 +15,7 @@ SYSTEM_PACKAGES := libusb-1.0-0 libgl1 libgomp1
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.mbesreg-installed
 
-.PHONY: install system-packages test test-install test-slurm benchmark bench models lint format clean
+.PHONY: install system-packages test test-fast test-install test-slurm benchmark bench models lint format clean
 
 install: $(STAMP)
 
@@ -46,7 +47,11 @@ system-packages:
 	  || { echo "error: could not install system packages:$$missing" >&2; exit 1; }
 
 test: install
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest --durations=20
+
+# Without the end-to-end workflow runs and the other tests marked slow (pyproject.toml).
+test-fast: install
+	$(BIN)/python -m pytest -m "not slow" --durations=10
 
 # The package as a user without a checkout gets it: `pip install .` into a fresh venv
 # ($(WHEEL_VENV), removed first), then, from another folder, `mbesreg --help` and the config

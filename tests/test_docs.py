@@ -169,7 +169,7 @@ def test_every_training_parameter_is_documented(method):
 
 def test_readme_commands_exist():
     makefile = (ROOT / "Makefile").read_text()
-    for target in ("install", "test", "benchmark", "bench", "lint"):
+    for target in ("install", "test", "test-fast", "benchmark", "bench", "lint"):
         assert f"make {target}" in README
         assert re.search(rf"^{target}:", makefile, re.M), target
     ci = (ROOT / ".ci" / "run").read_text()

@@ -318,6 +318,7 @@ def _predict_jobs(out):
     return set(re.findall(r"predictions/(\w+)/shards/shard~\d+\.parquet", out))
 
 
+@pytest.mark.slow
 def test_dag_learned_coarse_stage(dag_run):
     work, config, log = dag_run
     res = work / "results" / "tiny-sim"
@@ -351,6 +352,7 @@ def test_dag_learned_coarse_stage(dag_run):
     assert "Nothing to be done" in _snakemake(work, config, "-n")
 
 
+@pytest.mark.slow
 def test_dag_reruns_on_either_stage(dag_run, tmp_path):
     work, _, _ = dag_run
     fine = _snakemake(work, _dag_config(tmp_path / "f.yaml", gicp_small={"max_iterations": 50}),

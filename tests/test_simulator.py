@@ -23,6 +23,7 @@ def _digest(folder):
     return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(folder.iterdir())}
 
 
+@pytest.mark.slow
 def test_simulation_is_byte_identical_for_the_same_seed(small_survey, tmp_path):
     again = tmp_path / "raw"
     simulate_survey(SMALL_SURVEY, again, progress=False)

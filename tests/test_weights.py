@@ -38,6 +38,7 @@ def test_import_checks_the_digest_and_installs(weights, tmp_path):
     assert not bad.exists()
 
 
+@pytest.mark.slow
 def test_dag_uses_the_weights_instead_of_training(weights, tmp_path):
     cfg = yaml.safe_load((ROOT / "config" / "tiny.yaml").read_text())
     cfg["methods"]["fcgf"] = {"adapter": "fcgf", "weights": str(weights),

@@ -48,6 +48,7 @@ def _job_counts(output: str) -> dict[str, int]:
     return {r: int(c) for r, c in re.findall(r"^(\S+)\s+(\d+)$", m.group(1), re.M)}
 
 
+@pytest.mark.slow
 def test_lint_is_clean():
     p = _snakemake("--lint", "--cores", "1")
     assert "Congratulations" in p.stdout + p.stderr
@@ -98,6 +99,7 @@ def tiny_run(tmp_path_factory):
     return work
 
 
+@pytest.mark.slow
 def test_tiny_run_outputs(tiny_run):
     res = tiny_run / "results" / "tiny-sim"
     for stage in ("cube/pings.zarr", "submaps/manifest.parquet", "submaps/submaps.zarr"):
@@ -127,6 +129,7 @@ def test_tiny_run_outputs(tiny_run):
     assert not list(res.glob("predictions/*/shards/shard~*.parquet"))
 
 
+@pytest.mark.slow
 def test_tiny_run_summary_values(tiny_run):
     cfg = yaml.safe_load(TINY.read_text())
     summary = read_summary(tiny_run / "results" / "tiny-sim" / "tables" / "summary.csv")
@@ -155,6 +158,7 @@ def test_tiny_run_summary_values(tiny_run):
     assert gicp.loc[1.0, "recall"] >= 0.5  # GICP aligns most full-overlap pairs
 
 
+@pytest.mark.slow
 def test_tiny_run_metrics_files(tiny_run):
     m = pd.read_parquet(tiny_run / "results" / "tiny-sim" / "metrics" / "gicp.parquet")
     assert len(m) == 12
@@ -163,12 +167,14 @@ def test_tiny_run_metrics_files(tiny_run):
         assert col in m.columns, col
 
 
+@pytest.mark.slow
 def test_nothing_to_do_after_a_run(tiny_run):
     p = _snakemake("-s", SNAKEFILE, "-d", str(tiny_run), "-n", "--cores", "2",
                    "--configfile", str(tiny_run / "tiny.yaml"))  # fmt: skip
     assert "Nothing to be done" in p.stdout + p.stderr
 
 
+@pytest.mark.slow
 def test_changing_one_method_reruns_only_that_method(tiny_run):
     cfg = yaml.safe_load((tiny_run / "tiny.yaml").read_text())
     cfg["methods"]["gicp"]["params"]["max_iterations"] = 50
@@ -189,6 +195,7 @@ def test_changing_one_method_reruns_only_that_method(tiny_run):
     assert set(shards) == {"gicp"}
 
 
+@pytest.mark.slow
 def test_forcing_one_method_by_target(tiny_run):
     p = _snakemake("-s", SNAKEFILE, "-d", str(tiny_run), "-n", "--cores", "2",
                    "--configfile", str(tiny_run / "tiny.yaml"), "--forcerun", "predict_shard",
@@ -201,6 +208,7 @@ def test_forcing_one_method_by_target(tiny_run):
     assert set(shards) == {"fpfh"}
 
 
+@pytest.mark.slow
 def test_slurm_profile_groups_after_the_submaps(tiny_run, tmp_path):
     # the SLURM profile's job groups over the whole DAG below the submaps checkpoint (every
     # prediction shard known), the two-stage method's shards reading its coarse method's
@@ -224,6 +232,7 @@ def test_slurm_profile_groups_after_the_submaps(tiny_run, tmp_path):
     assert _job_counts(p.stdout)["predict_shard"] == N_SHARDS * len(run_here)
 
 
+@pytest.mark.slow
 def test_snakemake_report(tiny_run):
     report = tiny_run / "report.html"
     _snakemake("-s", SNAKEFILE, "-d", str(tiny_run), "--cores", "1", "--configfile",
@@ -234,6 +243,7 @@ def test_snakemake_report(tiny_run):
         assert caption.lower() in html.lower(), caption
 
 
+@pytest.mark.slow
 def test_external_predictions_join_the_tables(tiny_run, tmp_path):
     # a copy of the finished tiny run, plus a method whose predictions come from CSV files
     # (the ground truth, with pair 0 of level 0.6 moved by 20 m)
@@ -280,6 +290,7 @@ def test_external_predictions_join_the_tables(tiny_run, tmp_path):
     assert jobs["metrics"] == jobs["import_predictions"] == 1 and "predict_shard" not in jobs
 
 
+@pytest.mark.slow
 def test_example_method_package_joins_the_benchmark(tiny_run, tmp_path):
     # the worked example as a user runs it: pip-install examples/grid-gicp (here into a
     # target folder on PYTHONPATH, so the test environment stays as it was), then add it
@@ -322,6 +333,7 @@ def test_example_method_package_joins_the_benchmark(tiny_run, tmp_path):
            "yaw_stp_deg" in p.stdout + p.stderr  # fmt: skip
 
 
+@pytest.mark.slow
 def test_a_hard_killed_run_resumes_to_the_same_tables(tiny_run, tmp_path):
     # kill -9 of snakemake and its jobs while the predictions are being made, then what a
     # user does (README): rerun (the default profile sets rerun-incomplete), after

@@ -19,6 +19,7 @@ from support import ROOT, authors_pair, save_results, write_dotson_release
 from mbesreg.tables import read_summary
 
 
+@pytest.mark.slow
 def test_dotson_release_through_the_workflow(small_survey, tmp_path):
     n_patches = write_dotson_release(small_survey.cube, tmp_path / "release")
     cfg = {

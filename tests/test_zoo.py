@@ -25,6 +25,7 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 ZOO = ROOT / "models"
 
 
+@pytest.mark.slow
 def test_shipped_models_match_their_index_and_load_into_the_cpu_profiles():
     index = read_index(ZOO)
     assert {"fcgf-cpu", "dgr-cpu"} <= set(index)
