@@ -38,8 +38,9 @@ pytestmark = [
 
 #: Largest absolute difference allowed between CPU and CUDA features of the same weights.
 PARITY_ATOL = 1e-3
-#: Statuses an adapter may report on a pair it ran on (anything else is an error).
-STATUSES = {"ok", "no_convergence", "no_correspondences", "no_consensus"}
+#: The statuses the learned adapters report on a pair they ran on (an exception or an
+#: "error: ..." is none of them); an untrained detector may find no keypoints.
+STATUSES = {"ok", "no_correspondences", "no_keypoints", "sampling_failed"}
 
 
 @pytest.fixture(scope="module")
@@ -118,7 +119,7 @@ def test_train_full_fcgf_on_cuda_then_the_adapter(fcgf_trained, dev, pair):
     assert [r["epoch"] for r in log] == [1]
     assert np.isfinite(log[0]["train_loss"]) and 0.0 <= log[0]["val_ir"] <= 1.0
     model = load_model(fcgf_trained["checkpoint"], dev)
-    assert next(model.parameters()).device.type == "cuda"
+    assert next(model.parameters()).device.type == dev.type
     res = get_adapter("fcgf").register(
         pair.points_src, pair.points_ref, {}, context=MethodContext(model=model, seed=0)
     )
