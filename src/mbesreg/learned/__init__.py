@@ -4,9 +4,10 @@
   profiles), its hardest-contrastive loss and training recipe;
 * :mod:`~mbesreg.learned.dgr`: DGR's 6-D inlier network, registration pipeline, losses and
   recipe;
-* :mod:`~mbesreg.learned.train`: the shared training loop (``train()``: resumable,
+* :mod:`~mbesreg.learned.train`: ``train()``, which runs a method's recipe (resumable,
   deterministic checkpoints, logs, provenance; import it from the submodule:
-  ``from mbesreg.learned.train import train``);
+  ``from mbesreg.learned.train import train``), on the shared loop of
+  :mod:`~mbesreg.learned.trainer` that every recipe subclasses;
 * :mod:`~mbesreg.learned.sparse`, :mod:`~mbesreg.learned.kernel_map`: sparse (transposed)
   convolution on integer voxel coordinates with MinkowskiEngine's kernel layout;
 * :mod:`~mbesreg.learned.losses`: pieces the losses share (pairwise distances, weighted
@@ -20,7 +21,9 @@
   voxelisation;
 * :mod:`~mbesreg.learned.ransac`: Open3D RANSAC/ICP wrappers, feature nearest neighbours.
 
-Everything runs on the CPU and, unchanged, on CUDA (models carry their device).
+Everything runs on the CPU and, unchanged, on CUDA (models carry their device). Within the
+package the shared pieces (checkpoint, data, sparse, ransac, trainer) sit below the method
+packages and the loaders (weights, train) above them: the import contract in pyproject.toml.
 
 The names below are imported on first use, so that a torch-free module of the package
 (:mod:`~mbesreg.learned.heightnet.params`) imports without torch.
