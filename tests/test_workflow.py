@@ -15,6 +15,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -65,6 +66,15 @@ def test_ruff_is_clean():
         p = subprocess.run([sys.executable, "-m", "ruff", *args], cwd=ROOT,
                            capture_output=True, text=True, check=False)  # fmt: skip
         assert p.returncode == 0, p.stdout + p.stderr
+
+
+def test_import_contract_is_kept():
+    # the package's layers and acyclic siblings (pyproject.toml, [tool.importlinter])
+    lint_imports = Path(sys.executable).with_name("lint-imports")
+    p = subprocess.run([str(lint_imports)], cwd=ROOT, capture_output=True, text=True,
+                       check=False)  # fmt: skip
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    assert "0 broken" in p.stdout
 
 
 @pytest.mark.parametrize("config", ["config.yaml", "tiny.yaml"])
