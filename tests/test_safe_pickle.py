@@ -321,8 +321,8 @@ def test_workflow_refuses_crafted_authors_results(small_survey, tmp_path, marker
                                "predictions": "authors/{split}/{overlap}"}},
     }  # fmt: skip
     p = _snakemake(tmp_path, cfg, "results/dotson-release/metrics/theirs.parquet")
-    assert p.returncode != 0 and "Error in rule metrics" in p.stdout + p.stderr
-    log = (tmp_path / "logs" / "metrics" / "dotson-release" / "theirs.log").read_text()
+    assert p.returncode != 0 and "Error in rule import_predictions" in p.stdout + p.stderr
+    log = (tmp_path / "logs" / "import_predictions" / "dotson-release" / "theirs.log").read_text()
     assert re.search(r"^error: \S*authors/test/1\.0/pairs_0_to_1_res\.npz: refused to load "
                      r"global 'posix\.system'$", log, re.M)  # fmt: skip
     res = tmp_path / "results" / "dotson-release"
