@@ -23,7 +23,12 @@ import numpy as np
 import pandas as pd
 
 from mbesreg.metrics import metric_columns
-from mbesreg.metrics.intervals import pair_blocks, ratio_terms, summary_intervals
+from mbesreg.metrics.intervals import (
+    DEFAULT_RESAMPLES,
+    pair_blocks,
+    ratio_terms,
+    summary_intervals,
+)
 
 SIZES = (6, 10, 30, 45, 60, 100, 150, 200, 400)
 
@@ -95,14 +100,25 @@ def measure(resamples: list[int], n_groups: int, seed: int = 1) -> list[dict]:
     return out
 
 
+#: The target: at the summary's resample count, the bounds of rates and of means of
+#: fractions move by less than this between two seeds (half a percentage point).
+STABLE_TO = 0.005
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
     ap.add_argument("--resamples", type=int, nargs="+", default=[1000, 2000, 4000, 10000])
     ap.add_argument("--groups", type=int, default=54)
     args = ap.parse_args(argv)
-    rows = measure(args.resamples, args.groups)
+    counts = sorted({*args.resamples, DEFAULT_RESAMPLES})
+    rows = measure(counts, args.groups)
     print(pd.DataFrame(rows).to_string(index=False))
-    return 0
+    row = next(r for r in rows if r["resamples"] == DEFAULT_RESAMPLES)
+    worst = max(row["rate_max_diff"], row["fraction_mean_max_diff"])
+    ok = worst < STABLE_TO
+    print(f"target: interval bounds stable to < {STABLE_TO} between seeds at "
+          f"{DEFAULT_RESAMPLES} resamples: {worst:.4f} ({'met' if ok else 'MISSED'})")  # fmt: skip
+    return 0 if ok else 1
 
 
 if __name__ == "__main__":

@@ -7,7 +7,8 @@ baseline in the same run, single-threaded where it compares methods): the metric
 learned models' memory (bench_memory) and one FCGF training step against the
 pre-optimisation sparse convolution (bench_fcgf_step, 2 threads), and the learned methods'
 targets on the last default run (bench_learning --targets: the model zoo's models; its
-training runs are separate). Every ``bench_*.py`` script here has a target and is listed in
+training runs are separate), and the stability of the summary's intervals between
+bootstrap seeds (bench_intervals). Every ``bench_*.py`` script here has a target and is listed in
 :data:`BENCHES`. Prints their target lines and a closing count; exits non-zero when any
 target is missed.
 """
@@ -31,6 +32,7 @@ BENCHES = (
     "bench_memory",
     "bench_fcgf_step",
     "bench_learning",
+    "bench_intervals",
 )
 #: Extra arguments per script.
 ARGS = {"bench_learning": ["--targets"]}
