@@ -6,6 +6,7 @@
 #   results/{survey}/submaps/{manifest.parquet,submaps.zarr} voxelised submaps
 #   results/{survey}/pairs/{split}/overlap~{r}/{pairs.parquet,clouds.zarr}
 #   results/{survey}/models/{method}/checkpoint.pt           trained learned methods
+#   results/{survey}/descriptors/{set}/shard~{i}.parquet     a model's descriptors, shared
 #   results/{survey}/predictions/{method}/{split}/overlap~{r}.parquet
 #   results/{survey}/metrics/{method}/{split}/overlap~{r}.parquet, metrics/{method}.parquet
 #   results/{survey}/tables/summary.{csv,md,tex}

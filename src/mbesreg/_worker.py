@@ -7,8 +7,12 @@ It talks to its parent over a socket (file descriptor ``FD``, a
 ``load_model(params, device)``; ``None``: no model), params, threads, model path, device),
 answered ``("ready", None)`` or
 ``("fatal", message)``; then one task per pair (source, reference, ground truth or None,
-seed, pair id, stored results or None: :class:`~mbesreg.methods.base.MethodContext`), answered
-``("ok", (MethodResult, runtime_s))`` or ``("error", (message, tb))``.
+seed, pair id, stored results or None, descriptor seed or None:
+:class:`~mbesreg.methods.base.MethodContext`), answered ``("ok", (result, runtime_s))`` or
+``("error", (message, tb))``. The result is the function's return value: a
+``MethodResult`` of ``register`` (its correspondences derived from its features, see
+:meth:`~mbesreg.methods.base.MethodResult.with_correspondences`), or the dict of arrays of
+an adapter's ``describe``.
 A separate interpreter (not ``multiprocessing``'s spawn) so that it never re-imports the
 caller's ``__main__`` (a Snakemake script) and its thread settings apply before Open3D or
 torch are imported.
@@ -24,7 +28,7 @@ from multiprocessing.connection import Connection
 
 def serve(conn: Connection) -> None:
     from .methods import load_adapter
-    from .methods.base import MethodContext
+    from .methods.base import MethodContext, MethodResult
 
     target, model_from, params, threads, model_path, device = conn.recv()
     try:
@@ -48,15 +52,16 @@ def serve(conn: Connection) -> None:
             return
         if task is None:
             return
-        src, ref, T_gt, seed, pair_id, stored = task
+        src, ref, T_gt, seed, pair_id, stored, descriptor_seed = task
         ctx = MethodContext(T_ref_src_gt=T_gt, model=model, seed=seed, pair_id=pair_id,
-                            stored=stored)  # fmt: skip
+                            stored=stored, descriptor_seed=descriptor_seed)  # fmt: skip
         try:
             t0 = time.perf_counter()
             res = mod.register(src, ref, params, threads=threads, context=ctx)
             dt = time.perf_counter() - t0
-            # scoring only (IR/FMR): outside the timed registration call
-            conn.send(("ok", (res.with_correspondences(), dt)))
+            if isinstance(res, MethodResult):  # scoring only (IR/FMR): outside the timing
+                res = res.with_correspondences()
+            conn.send(("ok", (res, dt)))
         except Exception as e:
             conn.send(("error", (f"{type(e).__name__}: {e}", traceback.format_exc(limit=3))))
 

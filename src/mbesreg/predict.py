@@ -11,7 +11,8 @@ finishes.
 Output columns (a contract, see :data:`PREDICTION_COLUMNS`): ``pair_id``,
 ``T_ref_src_pred`` (16 float64, row-major), ``success`` (the protocol's rule), ``status``
 (the method's own signal), ``runtime_s`` (the registration call only, plus the recorded
-runtime of a stored stage it reused: ``MethodResult.runtime_extra_s``), ``iterations``,
+runtime of the stored results it used: the pair's cached descriptors, see
+:mod:`mbesreg.descriptors`, and a stored stage, ``MethodResult.runtime_extra_s``), ``iterations``,
 ``fitness``, ``inlier_rmse``, ``corr_src``/``corr_ref`` (int32 lists for feature methods,
 else null), ``n_correspondences``, ``diagnostics`` (JSON), ``method``, ``adapter``,
 ``threads``.
@@ -42,7 +43,11 @@ from .pairs import open_pairs
 __all__ = [
     "PREDICTION_COLUMNS",
     "PREDICTION_SCHEMA",
+    "PairWorker",
+    "failure_status",
     "gather_predictions",
+    "job_blocks",
+    "pair_tasks",
     "prediction_row",
     "run_pairs",
     "run_shard",
@@ -259,6 +264,73 @@ def run_shard(
                      desc=f"shard {shard}", **kwargs)  # fmt: skip
 
 
+def job_blocks(pairs_paths, clouds_paths, layout) -> list[tuple]:
+    """A shard job's ``blocks`` for :func:`run_pairs`: ``(pairs_path, clouds_path, start,
+    stop)`` from its input files and its layout (``(split, level, start, stop)`` per
+    block, in the order of the files)."""
+    return [(p, c, a, b) for p, c, (_, _, a, b) in zip(pairs_paths, clouds_paths, layout,
+                                                        strict=True)]  # fmt: skip
+
+
+def pair_tasks(blocks) -> list[tuple]:
+    """``(pairs data, row, pair_id)`` of every row of ``blocks`` (``(pairs_path,
+    clouds_path, start, stop)``, rows ``start:stop`` of each pairs folder's table, in order)."""
+    opened = [(open_pairs(p, c), int(a), int(b)) for p, c, a, b in blocks]
+    return [(data, j, str(data.table["pair_id"].iloc[j])) for data, a, b in opened
+            for j in range(a, b)]  # fmt: skip
+
+
+class PairWorker:
+    """The worker process of one job's pairs (see :class:`_Worker`): started at the first
+    :meth:`run`, started afresh after a timeout or a crash, stopped when the ``with`` block
+    ends. The arguments are :class:`_Worker`'s."""
+
+    def __init__(self, *args):
+        self._args = args
+        self._worker: _Worker | None = None
+
+    def run(self, task: tuple, timeout_s: float) -> tuple[str, object, float]:
+        """Send one pair's task and wait at most ``timeout_s``: ``(kind, payload,
+        seconds)``, ``kind`` the worker's answer (``"ok"``: payload ``(result,
+        runtime_s)``; ``"error"``: ``(message, traceback)``) or ``"timeout"`` (the worker
+        is killed) or ``"died"`` (payload: its exit code); ``seconds`` as the parent
+        measured them."""
+        if self._worker is None:
+            self._worker = _Worker(*self._args)
+        worker = self._worker
+        worker.parent.send(task)
+        t0 = time.perf_counter()
+        if not worker.parent.poll(max(float(timeout_s), 0.0)):
+            worker.kill()
+            self._worker = None
+            return "timeout", None, time.perf_counter() - t0
+        try:
+            kind, payload = worker.parent.recv()
+        except (EOFError, OSError):
+            code = worker.exitcode
+            worker.kill()
+            self._worker = None
+            return "died", code, time.perf_counter() - t0
+        return kind, payload, time.perf_counter() - t0
+
+    def __enter__(self) -> PairWorker:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._worker is not None:
+            self._worker.stop()
+            self._worker = None
+
+
+def failure_status(kind: str, payload) -> str:
+    """The ``status`` of a pair whose :meth:`PairWorker.run` did not return ``"ok"``."""
+    if kind == "timeout":
+        return "timeout"
+    if kind == "died":
+        return f"error: worker died (exit code {payload})"
+    return f"error: {payload[0]}"
+
+
 def run_pairs(
     blocks,
     out_path: str | Path,
@@ -274,6 +346,7 @@ def run_pairs(
     adapter_module: str | None = None,
     desc: str = "",
     stored_coarse: list[str | Path] | None = None,
+    stored_descriptors: list[str | Path] | None = None,
 ) -> pd.DataFrame:
     """Register every pair of ``blocks`` in one worker and write the rows (atomically).
 
@@ -285,6 +358,13 @@ def run_pairs(
     ``stored_coarse``: prediction files of a ``two_stage`` method's coarse method; each
     pair's row reaches the adapter as ``context.stored["coarse"]`` (:func:`stored_rows`), and
     a pair missing from them becomes a failed row saying so.
+    ``stored_descriptors``: descriptor cache files (:mod:`mbesreg.descriptors`) of this
+    method's model holding every pair of ``blocks``; each pair's descriptors reach the
+    adapter as ``context.stored["descriptors"]``, their recorded seconds are added to the
+    pair's ``runtime_s`` and taken from its timeout, and a pair whose descriptors failed
+    gets their status (``timeout``, ``error: ...``). A cache of another model, other
+    parameters, other pairs or other clouds raises ``ValueError`` naming the file.
+    Every pair's descriptor seed is ``pair_seed(pair_id, adapter)``, cached or not.
     """
     try:
         info = adapter_info(adapter)
@@ -295,15 +375,20 @@ def run_pairs(
     if adapter_module:
         target = adapter_module if ":" in adapter_module else f"{adapter_module}:register"
     model_from = "checkpoint" if info.learned else ("params" if info.loads_model else None)
-    opened = [(open_pairs(p, c), int(a), int(b)) for p, c, a, b in blocks]
-    tasks = [(data, j, str(data.table["pair_id"].iloc[j])) for data, a, b in opened
-             for j in range(a, b)]  # fmt: skip
+    tasks = pair_tasks(blocks)
     stored = None
     if stored_coarse:  # only this shard's rows of the coarse method's level files
         stored = stored_rows(stored_coarse, [pair_id for _, _, pair_id in tasks])
+    cache = None
+    if stored_descriptors:
+        from .descriptors import open_descriptors
+
+        cache = open_descriptors(stored_descriptors, [pair_id for _, _, pair_id in tasks],
+                                 adapter=adapter, params=params, model_path=model_path)  # fmt: skip
     rows = []
-    worker = None
-    try:
+    worker = PairWorker(adapter, target, model_from, params, threads, model_path, device,
+                        pair_timeout_s, adapter_import_root(adapter))  # fmt: skip
+    with worker:
         for data, j, pair_id in tqdm(tasks, desc=f"{method} {desc}".strip(), unit="pair",
                                      disable=not progress):  # fmt: skip
             if stored is not None and pair_id not in stored:
@@ -312,88 +397,29 @@ def run_pairs(
                                  f"error: no stored coarse prediction for this pair in {names}",
                                  0.0))  # fmt: skip
                 continue
-            pair_stored = {"coarse": stored[pair_id]} if stored is not None else None
+            pair_stored = {"coarse": stored[pair_id]} if stored is not None else {}
             src = np.asarray(data.src[j])
             ref = np.asarray(data.ref[j])
+            extra_s, timeout_s = 0.0, pair_timeout_s
+            if cache is not None:
+                rec = cache.record(pair_id, src, ref)
+                if rec.status != "ok":
+                    rows.append(_row(pair_id, method, adapter, threads, np.eye(4), rec.status,
+                                     rec.seconds))  # fmt: skip
+                    continue
+                pair_stored["descriptors"] = {"arrays": rec.arrays, "seconds": rec.seconds}
+                extra_s, timeout_s = rec.seconds, pair_timeout_s - rec.seconds
             T_gt = data.T_ref_src_gt(j) if info.needs_gt else None
-            if worker is None:
-                worker = _Worker(
-                    adapter,
-                    target,
-                    model_from,
-                    params,
-                    threads,
-                    model_path,
-                    device,
-                    pair_timeout_s,
-                    adapter_import_root(adapter),
-                )
-            worker.parent.send((src, ref, T_gt, pair_seed(pair_id, method), pair_id, pair_stored))
-            t0 = time.perf_counter()
-            if not worker.parent.poll(pair_timeout_s):
-                worker.kill()
-                worker = None
-                rows.append(
-                    _row(
-                        pair_id,
-                        method,
-                        adapter,
-                        threads,
-                        np.eye(4),
-                        "timeout",
-                        time.perf_counter() - t0,
-                    )
-                )
-                continue
-            try:
-                kind, payload = worker.parent.recv()
-            except (EOFError, OSError):
-                code = worker.exitcode
-                worker.kill()
-                worker = None
-                rows.append(
-                    _row(
-                        pair_id,
-                        method,
-                        adapter,
-                        threads,
-                        np.eye(4),
-                        f"error: worker died (exit code {code})",
-                        time.perf_counter() - t0,
-                    )
-                )
-                continue
+            task = (src, ref, T_gt, pair_seed(pair_id, method), pair_id, pair_stored or None,
+                    pair_seed(pair_id, adapter))  # fmt: skip
+            kind, payload, seconds = worker.run(task, timeout_s)
             if kind == "ok":
                 res, dt = payload
-                rows.append(
-                    _row(
-                        pair_id,
-                        method,
-                        adapter,
-                        threads,
-                        res.T_ref_src_pred,
-                        res.status,
-                        dt,
-                        res,
-                        baseline=info.baseline,
-                    )
-                )
+                rows.append(_row(pair_id, method, adapter, threads, res.T_ref_src_pred,
+                                 res.status, dt + extra_s, res, info.baseline))  # fmt: skip
             else:
-                msg, _tb = payload
-                rows.append(
-                    _row(
-                        pair_id,
-                        method,
-                        adapter,
-                        threads,
-                        np.eye(4),
-                        f"error: {msg}",
-                        time.perf_counter() - t0,
-                    )
-                )
-    finally:
-        if worker is not None:
-            worker.stop()
+                rows.append(_row(pair_id, method, adapter, threads, np.eye(4),
+                                 failure_status(kind, payload), seconds + extra_s))  # fmt: skip
     return write_predictions(pd.DataFrame(rows, columns=list(PREDICTION_COLUMNS)), out_path)
 
 

@@ -23,6 +23,7 @@ from mbesreg.config import (
     reused_coarse,
     stage_methods,
 )
+from mbesreg.descriptors import descriptor_sets
 from mbesreg.evaluate import predictions_sha256
 from mbesreg.methods import adapter_source_hash
 from mbesreg.pairs import index_step
@@ -49,6 +50,9 @@ TRAINED = [m for m in LEARNED if not config["methods"][m]["weights"]]
 IMPORTED = [m for m in LEARNED if config["methods"][m]["weights"]]
 # methods whose predictions come from files (no prediction jobs)
 EXTERNAL = external_methods(config)
+# the descriptor sets: methods of one model whose prediction jobs share its descriptors
+DESCRIPTOR_SETS = descriptor_sets(config)
+DESCRIPTOR_SET_OF = {m: d for d, spec in DESCRIPTOR_SETS.items() for m in spec["methods"]}
 
 
 wildcard_constraints:
@@ -59,6 +63,7 @@ wildcard_constraints:
         ["consistency", "transformation", "correspondence", "example_pair", "trajectory"]
     ),
     method="|".join(re.escape(m) for m in METHODS),
+    descriptor_set="|".join(re.escape(d) for d in DESCRIPTOR_SETS) or "^$",
     shard=r"\d+",
 
 
@@ -207,7 +212,45 @@ def predict_inputs(wildcards):
             f"results/{wildcards.survey}/predictions/{coarse}/{s}/overlap~{r}.parquet"
             for s, r, _, _ in blocks
         ]
+    if wildcards.method in DESCRIPTOR_SET_OF:  # its model's descriptors of these pairs
+        inputs["descriptors"] = descriptor_file(
+            wildcards.survey, DESCRIPTOR_SET_OF[wildcards.method], wildcards.shard
+        )
     return inputs
+
+
+def descriptor_file(survey, descriptor_set, shard):
+    return f"results/{survey}/descriptors/{descriptor_set}/shard~{shard}.parquet"
+
+
+def descriptors_inputs(wildcards):
+    """The pairs folders of one shard (as its prediction jobs read them) and the
+    checkpoint of the descriptor set's model."""
+    blocks = shard_blocks_of(wildcards)
+    base = f"results/{wildcards.survey}/pairs"
+    spec = DESCRIPTOR_SETS[wildcards.descriptor_set]
+    return {
+        "pairs": [f"{base}/{s}/overlap~{r}/pairs.parquet" for s, r, _, _ in blocks],
+        "clouds": [f"{base}/{s}/overlap~{r}/clouds.zarr" for s, r, _, _ in blocks],
+        "model": model_of(spec["model_method"]),
+    }
+
+
+def descriptors_spec(wildcards):
+    """Adapter, descriptor parameters and adapter code hash of a descriptor set (its
+    model is an input)."""
+    spec = DESCRIPTOR_SETS[wildcards.descriptor_set]
+    return canonical(
+        {
+            "adapter": spec["adapter"],
+            "params": spec["params"],
+            "code": adapter_source_hash(spec["adapter"]),
+        }
+    )
+
+
+def descriptors_gpu(wildcards):
+    return 0 if config["benchmark"]["device"] == "cpu" else 1
 
 
 def method_spec(wildcards):

@@ -11,16 +11,12 @@ if TYPE_CHECKING:
 def main():
     import json
 
-    from mbesreg.predict import run_pairs
+    from mbesreg.predict import job_blocks, run_pairs
 
     spec = json.loads(snakemake.params.spec)
-    blocks = [
-        (p, c, a, b)
-        for p, c, (_, _, a, b) in zip(
-            snakemake.input.pairs, snakemake.input.clouds, snakemake.params.blocks, strict=True
-        )
-    ]
+    blocks = job_blocks(snakemake.input.pairs, snakemake.input.clouds, snakemake.params.blocks)
     stored = snakemake.input.get("coarse_predictions")
+    descriptors = snakemake.input.get("descriptors")
     run_pairs(
         blocks,
         snakemake.output[0],
@@ -33,6 +29,7 @@ def main():
         model_path=snakemake.input.get("model"),
         device=snakemake.params.device,
         stored_coarse=list(stored) if stored else None,
+        stored_descriptors=[descriptors] if descriptors else None,
     )
 
 

@@ -70,7 +70,9 @@ class AdapterInfo:
     ``load_model(params, device)`` runs once per worker and its value reaches ``register``
     as ``context.model`` (also the built-in ``two_stage``, which loads its stages'
     models). ``external``: predictions made elsewhere, read from files (no prediction
-    jobs). ``builtin``: one of :data:`ADAPTERS`.
+    jobs). ``builtin``: one of :data:`ADAPTERS`. ``descriptors``: a learned adapter whose
+    ``describe`` computes the descriptors that the workflow caches once per pair and model
+    and hands to every method of that model (:mod:`mbesreg.descriptors`).
     """
 
     module: str
@@ -82,6 +84,7 @@ class AdapterInfo:
     external: bool = False
     loads_model: bool = False
     builtin: bool = True
+    descriptors: bool = False
 
     @property
     def target(self) -> str:
@@ -97,10 +100,14 @@ ADAPTERS: dict[str, AdapterInfo] = {
     "gicp_small": AdapterInfo("mbesreg.methods.gicp_small"),
     "fpfh": AdapterInfo("mbesreg.methods.fpfh", feature_based=True),
     "fpfh_4dof": AdapterInfo("mbesreg.methods.fpfh_4dof", feature_based=True),
-    "fcgf": AdapterInfo("mbesreg.methods.fcgf", feature_based=True, learned=True),
+    "fcgf": AdapterInfo("mbesreg.methods.fcgf", feature_based=True, learned=True, descriptors=True),
     "dgr": AdapterInfo("mbesreg.methods.dgr", feature_based=True, learned=True),
-    "predator": AdapterInfo("mbesreg.methods.predator", feature_based=True, learned=True),
-    "bathynn": AdapterInfo("mbesreg.methods.bathynn", feature_based=True, learned=True),
+    "predator": AdapterInfo(
+        "mbesreg.methods.predator", feature_based=True, learned=True, descriptors=True
+    ),
+    "bathynn": AdapterInfo(
+        "mbesreg.methods.bathynn", feature_based=True, learned=True, descriptors=True
+    ),
     "heightnet": AdapterInfo("mbesreg.methods.heightnet", feature_based=True, learned=True),
     "external": AdapterInfo("mbesreg.methods.external", external=True),
     # its stages' models are loaded by its own load_model(params, device) (loads_model)

@@ -1,5 +1,8 @@
 """The registration step the learned feature adapters share (fcgf, predator, bathynn).
 
+:func:`pair_descriptors`: a pair's descriptors for ``register``, the stored ones
+(``context.stored["descriptors"]``, see :mod:`mbesreg.descriptors`) or the adapter's
+``describe`` now, with the seconds they took. :func:`register_on_features`:
 On given keypoints and their descriptors: Open3D's
 ``registration_ransac_based_on_feature_matching`` (the paper's: ``ransac_n`` points per
 hypothesis, ``ransac_iterations`` with ``ransac_confidence`` 1.0 = no early stop, inlier
@@ -17,7 +20,14 @@ import numpy as np
 
 from mbesreg.methods.base import MethodResult
 
-__all__ = ["RANSAC_DEFAULTS", "RANSAC_METHODS", "check_ransac_method", "register_on_features"]
+__all__ = [
+    "RANSAC_DEFAULTS",
+    "RANSAC_METHODS",
+    "check_ransac_method",
+    "descriptor_seed",
+    "pair_descriptors",
+    "register_on_features",
+]
 
 RANSAC_METHODS = ("open3d", "4dof")
 
@@ -42,6 +52,26 @@ def check_ransac_method(method: str, p: dict) -> None:
         raise ValueError(
             f"unknown {method} ransac_method {p['ransac_method']!r} ({', '.join(RANSAC_METHODS)})"
         )
+
+
+def descriptor_seed(context) -> int:
+    """The seed of ``describe``: ``context.descriptor_seed``, else ``context.seed`` (0
+    without a context)."""
+    if context is None:
+        return 0
+    return int(context.seed if context.descriptor_seed is None else context.descriptor_seed)
+
+
+def pair_descriptors(describe, points_src, points_ref, p: dict, *, threads: int, context):
+    """``(arrays, seconds)``: ``context.stored["descriptors"]`` and their recorded seconds
+    when the workflow stored them, else ``describe(points_src, points_ref, p, ...)`` timed
+    now (wall seconds)."""
+    stored = (context.stored or {}).get("descriptors") if context is not None else None
+    if stored is not None:
+        return stored["arrays"], float(stored["seconds"])
+    t0 = time.perf_counter()
+    arrays = describe(points_src, points_ref, p, threads=threads, context=context)
+    return arrays, time.perf_counter() - t0
 
 
 def register_on_features(

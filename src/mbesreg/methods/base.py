@@ -31,11 +31,21 @@ Optional module attributes:
   (``device`` is ``benchmark.device``); its value reaches ``register`` as
   ``context.model``. Our training rules train only the built-in learned methods.
 
+The built-in feature adapters of one trained model (``fcgf``, ``predator``, ``bathynn``)
+also have ``describe(points_src, points_ref, params, *, threads=1, context=None)``: the
+pair's descriptors as a dict of arrays (``DESCRIPTOR_ARRAYS``: name -> dtype), which
+depend only on the model, the two clouds, the parameters named by ``DESCRIPTOR_PARAMS``
+and ``context.descriptor_seed``. The workflow computes them once per pair and model
+(:mod:`mbesreg.descriptors`) and hands them to ``register`` as
+``context.stored["descriptors"]`` (``{"arrays": ..., "seconds": ...}``); ``register``
+then estimates the pose from them instead of running the network.
+
 Each pair runs in a worker process with the pair timeout of the config; an exception
 becomes a failed row with its message, and the run goes on. ``success`` is not decided by
 the adapter: the runner applies the protocol's rule (a returned transform equal to
 identity, by ``numpy.allclose``, is a failure; baselines always succeed) and keeps the
-adapter's own signal in ``status``. Runtime is timed around ``register`` only; mutual
+adapter's own signal in ``status``. Runtime is timed around ``register`` only, plus the
+recorded runtime of the stored results it used (descriptors, a stored stage); mutual
 nearest neighbours of returned features are computed outside the timed call.
 """
 
@@ -60,8 +70,12 @@ class MethodContext:
     ``T_ref_src_gt`` is set only for adapters registered with ``needs_gt`` (the ``gt``
     baseline). ``model`` holds a loaded model object for learned methods (see
     :mod:`mbesreg.learned`), ``seed`` a per-pair seed for methods that draw random numbers.
-    ``stored`` holds results of other methods for this pair that the workflow already has,
-    by role (``two_stage``: ``{"coarse": <the coarse method's prediction row>}``).
+    ``stored`` holds results for this pair that the workflow already has, by role
+    (``two_stage``: ``{"coarse": <the coarse method's prediction row>}``; an adapter with
+    ``describe``: ``{"descriptors": {"arrays": <describe's dict>, "seconds": <their
+    recorded computing time>}}``). ``descriptor_seed`` seeds ``describe`` (the same for
+    every method of one model on a pair, so that they can share the descriptors; None:
+    ``seed``).
     """
 
     T_ref_src_gt: np.ndarray | None = None
@@ -69,6 +83,7 @@ class MethodContext:
     seed: int = 0
     pair_id: str = ""
     stored: dict | None = None
+    descriptor_seed: int | None = None
 
 
 @dataclass

@@ -24,23 +24,35 @@ its architecture.
 Correspondences for IR/FMR: the per-point descriptors of all input points
 (``features_src``/``features_ref``, (N, 32)); the runner takes their mutual nearest
 neighbours. (The fork scored the 5000 sampled points only.)
+
+:func:`describe` is the network part (``features``, ``overlap``, ``saliency`` of the
+stacked pair, source rows first; it depends on no seed and on no parameter but
+``voxel_size_m``): the workflow computes it once per pair for every method of one model
+and ``register`` reads it from ``context.stored["descriptors"]`` (:mod:`mbesreg.descriptors`).
 """
 
 from __future__ import annotations
-
-import time
 
 import numpy as np
 
 from mbesreg.methods._feature_ransac import (
     RANSAC_DEFAULTS,
     check_ransac_method,
+    pair_descriptors,
     register_on_features,
 )
 from mbesreg.methods._torch import torch_threads
 from mbesreg.methods.base import MethodContext, MethodResult, with_defaults
 
-__all__ = ["DEFAULTS", "features", "load_model", "register"]
+__all__ = [
+    "DEFAULTS",
+    "DESCRIPTOR_ARRAYS",
+    "DESCRIPTOR_PARAMS",
+    "describe",
+    "features",
+    "load_model",
+    "register",
+]
 
 #: Registration parameters and their defaults (the fork's).
 DEFAULTS: dict = {
@@ -52,6 +64,12 @@ DEFAULTS: dict = {
     # yaw + translation RANSAC on the sampled points' descriptors, inlier distance ransac_distance_m
     **RANSAC_DEFAULTS,
 }
+
+#: The arrays of :func:`describe` (name -> dtype): per point of the stacked pair (source
+#: rows first), the (N, 32) descriptors and the overlap and saliency scores.
+DESCRIPTOR_ARRAYS = {"features": "float32", "overlap": "float32", "saliency": "float32"}
+#: The parameters :func:`describe` depends on.
+DESCRIPTOR_PARAMS = ("voxel_size_m",)
 
 
 def _model(context: MethodContext | None):
@@ -113,6 +131,36 @@ def _sample(rng: np.random.Generator, scores: np.ndarray, n: int) -> np.ndarray:
     return rng.choice(len(s), size=int(n), replace=False, p=s / s.sum())
 
 
+def _check_voxel(model, p: dict) -> None:
+    from mbesreg.learned.checkpoint import model_voxel_size
+
+    voxel = model_voxel_size(model, p["voxel_size_m"], method="predator")
+    if abs(voxel - model.arch["first_subsampling_dl"]) > 1e-9:
+        raise ValueError(
+            f"predator: voxel_size_m {voxel} m, but the network's first_subsampling_dl is "
+            f"{model.arch['first_subsampling_dl']} m (leave voxel_size_m unset)"
+        )
+
+
+def describe(
+    points_src: np.ndarray,
+    points_ref: np.ndarray,
+    params: dict | None,
+    *,
+    threads: int = 1,
+    context: MethodContext | None = None,
+) -> dict[str, np.ndarray]:
+    """The network's outputs for the pair (:data:`DESCRIPTOR_ARRAYS`, from :func:`infer`)."""
+    p = with_defaults("predator", DEFAULTS, params)
+    model = _model(context)
+    _check_voxel(model, p)
+    src = _check_points("points_src", points_src)
+    ref = _check_points("points_ref", points_ref)
+    with torch_threads(threads):
+        feats, overlap, saliency = infer(model, src, ref)
+    return {"features": feats, "overlap": overlap, "saliency": saliency}
+
+
 def register(
     points_src: np.ndarray,
     points_ref: np.ndarray,
@@ -122,24 +170,15 @@ def register(
     context: MethodContext | None = None,
 ) -> MethodResult:
     """Register ``points_src`` onto ``points_ref`` ((N, 3) metres, pair frame) with Predator."""
-    from mbesreg.learned.checkpoint import model_voxel_size
-
     p = with_defaults("predator", DEFAULTS, params)
     check_ransac_method("predator", p)
     model = _model(context)
-    voxel = model_voxel_size(model, p["voxel_size_m"], method="predator")
-    if abs(voxel - model.arch["first_subsampling_dl"]) > 1e-9:
-        raise ValueError(
-            f"predator: voxel_size_m {voxel} m, but the network's first_subsampling_dl is "
-            f"{model.arch['first_subsampling_dl']} m (leave voxel_size_m unset)"
-        )
+    _check_voxel(model, p)
     src = _check_points("points_src", points_src)
     ref = _check_points("points_ref", points_ref)
     seed = context.seed if context is not None else 0
-    with torch_threads(threads):
-        t0 = time.perf_counter()
-        feats, overlap, saliency = infer(model, src, ref)
-        t1 = time.perf_counter()
+    d, seconds = pair_descriptors(describe, src, ref, p, threads=threads, context=context)
+    feats, overlap, saliency = d["features"], d["overlap"], d["saliency"]
     n = len(src)
     f_src, f_ref = feats[:n], feats[n:]
     scores = overlap * saliency
@@ -150,7 +189,7 @@ def register(
         "mean_overlap_ref": round(float(overlap[n:].mean()), 6),
         "mean_saliency_src": round(float(saliency[:n].mean()), 6),
         "mean_saliency_ref": round(float(saliency[n:].mean()), 6),
-        "seconds_features": round(t1 - t0, 4),
+        "seconds_features": round(seconds, 4),
     }
     rng = np.random.default_rng(seed)
     try:

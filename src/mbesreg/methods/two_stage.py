@@ -38,7 +38,9 @@ counts as identity.
   ``{"coarse": ..., "fine": ...}``, which reaches
   :func:`register` as ``context.model``. Seeds: a stage naming a configured method gets
   the per-pair seed that method gets on its own (``pair_seed(pair_id, method)``), so the
-  coarse stage reproduces that method's own prediction; otherwise ``context.seed``.
+  coarse stage reproduces that method's own prediction; otherwise ``context.seed``. A
+  stage's descriptor seed is the runner's, ``pair_seed(pair_id, adapter)``
+  (:mod:`mbesreg.descriptors`); its descriptors are computed inline.
 
 * Stored coarse stage (``reuse_coarse: true``, the default): in the workflow, when
   ``coarse`` names a configured method, that method's own predictions are an input of
@@ -198,15 +200,19 @@ def _run_stage(spec, src, ref, threads, context, model):
 
     seed = context.seed if context is not None else 0
     pair_id = context.pair_id if context is not None else ""
-    if pair_id and spec["method"]:  # the seed the configured method gets on its own
+    descriptor_seed = None
+    if pair_id:  # the seeds the configured method gets on its own (descriptors: per adapter)
         from ..predict import pair_seed
 
-        seed = pair_seed(pair_id, spec["method"])
+        descriptor_seed = pair_seed(pair_id, spec["adapter"])
+        if spec["method"]:
+            seed = pair_seed(pair_id, spec["method"])
     t0 = time.perf_counter()
     try:
         if isinstance(model, _Lazy):
             model = model.get()
-        ctx = MethodContext(model=model, seed=seed, pair_id=pair_id)
+        ctx = MethodContext(model=model, seed=seed, pair_id=pair_id,
+                            descriptor_seed=descriptor_seed)  # fmt: skip
         fn = get_adapter(spec["adapter"]).register
         res = fn(src, ref, spec["params"], threads=threads, context=ctx)
         if not np.all(np.isfinite(res.T_ref_src_pred)):
