@@ -121,6 +121,10 @@ class MLP(nn.Module):
         return x
 
 
+#: Queries per block of :meth:`PointConv._eval_max`.
+_EVAL_CHUNK = 128
+
+
 class PointConv(nn.Module):
     """PyG ``PointNetConv`` (no self loops, no global nn): at each query position q,
     ``max_j MLP(cat(x_j, pos_j - q))`` over its neighbours j; 0 where it has none.
@@ -142,11 +146,7 @@ class PointConv(nn.Module):
         per_point = pos @ w_p.T if x is None else x @ w_x.T + pos @ w_p.T  # (B, N, H)
         per_query = query @ w_p.T - lin0.bias  # (B, M, H)
         if not self.mlp.training:
-            # eval: BN is per channel, so run the grid of (query, slot) and mask the max
-            h = gather_points(per_point, idx) - per_query.unsqueeze(2)
-            h = self.mlp.after_first(h.reshape(-1, h.shape[-1])).reshape(*idx.shape, -1)
-            h = torch.where(valid.unsqueeze(-1), h, -math.inf).max(dim=2).values
-            return torch.where(valid.any(-1, keepdim=True), h, torch.zeros_like(h))
+            return self._eval_max(per_point, per_query, idx, valid)
         b_i, m_i, _ = torch.nonzero(valid, as_tuple=True)
         h = per_point[b_i, idx[valid]] - per_query[b_i, m_i]
         h = self.mlp.after_first(h)  # BN statistics over the real edges only
@@ -154,6 +154,25 @@ class PointConv(nn.Module):
         out = h.new_full((B, M, K, h.shape[-1]), -math.inf)
         out = out.masked_scatter(valid.unsqueeze(-1), h)
         out = out.max(dim=2).values
+        return torch.where(valid.any(-1, keepdim=True), out, torch.zeros_like(out))
+
+
+    @torch.no_grad()
+    def _eval_max(self, per_point, per_query, idx, valid, chunk: int = _EVAL_CHUNK):
+        """The eval-mode forward: BN is per channel, so run the grid of (query, slot)
+        through the MLP and mask the max; ``chunk`` queries at a time (their (chunk, K, H)
+        blocks stay in cache; the same values as one block, the tests compare them)."""
+        B, M, _ = idx.shape
+        H = per_point.shape[-1]
+        out = per_point.new_empty((B, M, self.mlp.channels[-1]))
+        for b in range(B):
+            for s in range(0, M, chunk):
+                i = idx[b, s : s + chunk]
+                h = per_point[b].index_select(0, i.reshape(-1)).view(*i.shape, H)
+                h.sub_(per_query[b, s : s + chunk].unsqueeze(1))
+                h = self.mlp.after_first(h.view(-1, H)).view(*i.shape, -1)
+                h.masked_fill_(~valid[b, s : s + chunk].unsqueeze(-1), -math.inf)
+                out[b, s : s + chunk] = h.amax(dim=1)
         return torch.where(valid.any(-1, keepdim=True), out, torch.zeros_like(out))
 
 

@@ -30,12 +30,24 @@ expansion), in chunks of queries so that memory stays bounded. The radius search
 at the points within ``r`` of each query along the coordinate axis of largest extent
 (points sorted by it once, windows found by ``searchsorted``; for a swath the across-track
 axis), a superset of the ball, so the result is the brute-force one.
+
+On CPU tensors (no gradient flows through any of these) the three searches run in numpy
+instead, with the same float32 arithmetic and so the same results, bit for bit (the tests
+compare both): farthest-point sampling on coordinate-major arrays (a third of the per-sample
+calls); the radius search (``order="index"``) over bins of width ``(r + pad) / 2`` along
+the axis of largest extent, queries grouped by bin, each group's candidates (its bin and
+two on either side) in index order, so that the kept neighbours are the first
+``max_neighbours`` inside the ball (a running count) instead of a ``topk``; the k-nearest
+search from a scipy ``cKDTree`` (``k + 8`` candidates in float64, re-ranked in float32;
+a query whose ranking the candidates cannot settle, a tie or a float32 distance too
+close to the candidates' farthest, is searched by brute force as on other devices).
 """
 
 from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 
 __all__ = [
@@ -107,6 +119,18 @@ def farthest_point_sampling(
         start = torch.randint(0, N, (B,), generator=generator).to(pos.device)
     else:
         start = torch.zeros(B, dtype=torch.long, device=pos.device)
+    if pos.device.type == "cpu":
+        p = pos.detach().numpy()
+        return torch.from_numpy(
+            np.stack([_fps_numpy(p[b], n_samples, int(start[b])) for b in range(B)])
+        )
+    return _fps_torch(pos, n_samples, start)
+
+
+@torch.no_grad()
+def _fps_torch(pos: torch.Tensor, n_samples: int, start: torch.Tensor) -> torch.Tensor:
+    """:func:`farthest_point_sampling` from the start indices ``start`` (B,), in torch."""
+    B = pos.shape[0]
     out = torch.empty((B, n_samples), dtype=torch.long, device=pos.device)
     out[:, 0] = start
     rows = torch.arange(B, device=pos.device)
@@ -118,6 +142,75 @@ def farthest_point_sampling(
         d_new = (pos - pos[rows, nxt].unsqueeze(1)).square().sum(-1)
         dist = torch.minimum(dist, d_new)
     return out
+
+
+def _fps_numpy(p: np.ndarray, n_samples: int, start: int) -> np.ndarray:
+    """:func:`farthest_point_sampling` of one (N, D) cloud from ``start``, in numpy: the
+    torch loop's float32 operations ((dx^2 + dy^2) + dz^2, minimum, first argmax)."""
+    pt = np.ascontiguousarray(p.T)  # (D, N)
+    out = np.empty(n_samples, dtype=np.int64)
+    out[0] = start
+    d = pt - pt[:, start : start + 1]
+    np.multiply(d, d, out=d)
+    dist = d[0].copy()
+    for i in range(1, len(pt)):
+        dist += d[i]
+    new = np.empty_like(dist)
+    for j in range(1, n_samples):
+        nxt = int(dist.argmax())
+        out[j] = nxt
+        np.subtract(pt, pt[:, nxt : nxt + 1], out=d)
+        np.multiply(d, d, out=d)
+        np.add(d[0], d[1], out=new)
+        for i in range(2, len(pt)):
+            new += d[i]
+        np.minimum(dist, new, out=dist)
+    return out
+
+
+def _radius_index_numpy(points: np.ndarray, query: np.ndarray, r: float, K: int):
+    """:func:`radius_neighbours` with ``order="index"`` of one cloud, in numpy: ``(idx,
+    valid)`` (M, K). Bins of width ``(r + pad) / 2`` along the axis of largest extent; each
+    group of queries of one bin tests the points of its bin and the two on either side (a
+    superset of the ball), taken in index order."""
+    N, D = points.shape
+    M = len(query)
+    idx = np.zeros((M, K), dtype=np.int64)
+    valid = np.zeros((M, K), dtype=bool)
+    if N == 0 or M == 0 or K == 0:
+        return idx, valid
+    axis = int((points.max(axis=0) - points.min(axis=0)).argmax())
+    width = (float(r) * (1.0 + 1e-5) + 1e-6) / 2.0
+    x0 = float(points[:, axis].min())
+    p_bin = np.floor((points[:, axis].astype(np.float64) - x0) / width).astype(np.int64)
+    q_bin = np.floor((query[:, axis].astype(np.float64) - x0) / width).astype(np.int64)
+    n_bins = int(p_bin.max()) + 1
+    by_bin = np.argsort(p_bin, kind="stable")
+    starts = np.searchsorted(p_bin[by_bin], np.arange(n_bins + 1))
+    cols = [np.ascontiguousarray(points[:, i]) for i in range(D)]
+    r2 = float(r) * float(r)
+    q_order = np.argsort(q_bin, kind="stable")
+    bins, first = np.unique(q_bin[q_order], return_index=True)
+    ends = np.append(first[1:], M)
+    for b, a, e in zip(bins.tolist(), first.tolist(), ends.tolist(), strict=True):
+        lo, hi = max(b - 2, 0), min(b + 2, n_bins - 1)
+        if lo > hi:
+            continue
+        cand = np.sort(by_bin[starts[lo] : starts[hi + 1]])
+        q = query[q_order[a:e]]
+        d2 = q[:, 0:1] - cols[0][cand]
+        np.multiply(d2, d2, out=d2)
+        for i in range(1, D):
+            t = q[:, i : i + 1] - cols[i][cand]
+            np.multiply(t, t, out=t)
+            d2 += t
+        inside = d2 <= r2
+        rank = np.cumsum(inside, axis=1)
+        rows, cs = np.nonzero(inside & (rank <= K))
+        out_rows, slots = q_order[a:e][rows], rank[rows, cs] - 1
+        idx[out_rows, slots] = cand[cs]
+        valid[out_rows, slots] = True
+    return idx, valid
 
 
 @torch.no_grad()
@@ -139,8 +232,20 @@ def radius_neighbours(
     if order not in ("index", "nearest"):
         raise ValueError(f"unknown neighbour order {order!r} (index, nearest)")
     B, N, _ = points.shape
-    M = query.shape[1]
     K = min(int(max_neighbours), N)
+    if order == "index" and points.device.type == "cpu":
+        p, q = points.detach().numpy(), query.detach().numpy()
+        out = [_radius_index_numpy(p[b], q[b], r, K) for b in range(B)]
+        return (torch.from_numpy(np.stack([o[0] for o in out])),
+                torch.from_numpy(np.stack([o[1] for o in out])))  # fmt: skip
+    return _radius_torch(points, query, r, K, order)
+
+
+@torch.no_grad()
+def _radius_torch(points, query, r, K, order):
+    """:func:`radius_neighbours` in torch (any device), ``K`` columns."""
+    B, N, _ = points.shape
+    M = query.shape[1]
     r2 = float(r) * float(r)
     idx_out = torch.zeros((B, M, K), dtype=torch.long, device=points.device)
     valid_out = torch.zeros((B, M, K), dtype=torch.bool, device=points.device)
@@ -196,8 +301,28 @@ def knn(points: torch.Tensor, query: torch.Tensor, k: int) -> tuple[torch.Tensor
     first.
     """
     B, N, _ = points.shape
-    M = query.shape[1]
     k = min(int(k), N)
+    if points.device.type == "cpu" and k > 0 and N > _KNN_CANDIDATES:
+        p, q = points.detach().numpy(), query.detach().numpy()
+        out = [_knn_numpy(p[b], q[b], k) for b in range(B)]
+        idx_out = torch.from_numpy(np.stack([o[0] for o in out]))
+        d2_out = torch.from_numpy(np.stack([o[1] for o in out]))
+        for b, (_, _, redo) in enumerate(out):  # rows the candidates cannot settle
+            if redo.any():
+                rows = torch.from_numpy(np.flatnonzero(redo))
+                i, d = _knn_torch(points[b : b + 1], query[b : b + 1, rows], k)
+                idx_out[b, rows], d2_out[b, rows] = i[0], d[0]
+        return idx_out, d2_out
+    return _knn_torch(points, query, k)
+
+
+#: Extra k-d tree candidates of the CPU k-nearest search.
+_KNN_CANDIDATES = 8
+
+
+def _knn_torch(points, query, k):
+    B, N, _ = points.shape
+    M = query.shape[1]
     idx_out = torch.empty((B, M, k), dtype=torch.long, device=points.device)
     d2_out = torch.empty((B, M, k), dtype=points.dtype, device=points.device)
     step = _chunk(B, N)
@@ -207,6 +332,35 @@ def knn(points: torch.Tensor, query: torch.Tensor, k: int) -> tuple[torch.Tensor
         idx_out[:, s : s + step] = idx
         d2_out[:, s : s + step] = vals
     return idx_out, d2_out
+
+
+def _knn_numpy(points: np.ndarray, query: np.ndarray, k: int):
+    """``(idx, d2, redo)`` of :func:`knn` for one cloud from a k-d tree's ``k + 8`` nearest
+    candidates (float64), ranked by their float32 squared distances as ``squared_distances``
+    computes them. ``redo`` marks the rows to search by brute force: a tie among the first
+    ``k + 1`` ranked candidates (``topk``'s order of ties is its own), or a ``k``-th
+    distance within 1e-5 (relative) of the farthest candidate's (a point outside the
+    candidates could then rank among the first ``k``; float32 distances are within 1e-6 of
+    the exact ones)."""
+    from scipy.spatial import cKDTree
+
+    N, D = points.shape
+    kk = min(N, k + _KNN_CANDIDATES)
+    _, cand = cKDTree(points).query(query, k=kk)
+    cand = np.asarray(cand, dtype=np.int64).reshape(len(query), kk)
+    d2 = query[:, 0:1] - points[cand, 0]
+    np.multiply(d2, d2, out=d2)
+    for i in range(1, D):
+        t = query[:, i : i + 1] - points[cand, i]
+        np.multiply(t, t, out=t)
+        d2 += t
+    order = np.argsort(d2, axis=1, kind="stable")
+    sd = np.take_along_axis(d2, order, axis=1)
+    redo = (np.diff(sd[:, : k + 1], axis=1) == 0).any(axis=1)
+    if kk < N:
+        redo |= sd[:, k - 1] >= sd[:, -1] * (1.0 - 1e-5)
+    idx = np.take_along_axis(cand, order[:, :k], axis=1)
+    return idx, np.ascontiguousarray(sd[:, :k]), redo
 
 
 def knn_interpolate(

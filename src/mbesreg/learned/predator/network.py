@@ -109,6 +109,21 @@ PREDATOR_PROFILES: dict[str, dict] = {
 }
 
 
+def _tracked(x: torch.Tensor) -> bool:
+    return torch.is_grad_enabled() and x.requires_grad
+
+
+def gather_rows(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """Rows ``idx`` (any int64 shape) of ``x`` (N, C) padded with a zero row at index N (the
+    shadow neighbour): ``(*idx.shape, C)``. Without autograd, ``index_select`` of the flat
+    indices: the same copy as ``x[idx]``, several times faster on CPU; with it, ``x[idx]``,
+    whose backward pass accumulates the gradient as training always has."""
+    padded = torch.cat([x, torch.zeros_like(x[:1])], dim=0)
+    if _tracked(padded):
+        return padded[idx]
+    return padded.index_select(0, idx.reshape(-1)).view(*idx.shape, x.shape[1])
+
+
 def instance_norm(x: torch.Tensor, eps: float = 1e-5) -> torch.Tensor:
     """Normalise each channel of (N, C) features over the N points (biased variance)."""
     mean = x.mean(dim=0, keepdim=True)
@@ -135,26 +150,66 @@ class KPConv(nn.Module):
     def influence(self, q_pts, s_pts, neighb_inds) -> torch.Tensor:
         """(Nq, K, H) kernel point influences on the neighbours (no gradient: the points
         and the kernel points are fixed)."""
-        shadow = torch.full_like(s_pts[:1], 1e6)
-        s_pts = torch.cat([s_pts, shadow], dim=0)
-        rel = s_pts[neighb_inds] - q_pts.unsqueeze(1)  # (Nq, H, 3)
         kp = self.kernel_points
-        # |rel - kp| per coordinate (3 (Nq, H, K) passes; 1.7x faster than a norm over a
+        flat = neighb_inds.reshape(-1)
+        shadow = s_pts.new_full((1,), 1e6)
+        # |rel - kp| coordinate by coordinate, rel = neighbour - query: three (Nq, H, K)
+        # passes over contiguous per-coordinate gathers (1.7x faster than a norm over a
         # trailing axis of 3, same values up to rounding)
-        d2 = (rel[..., 0:1] - kp[:, 0]).square_()
-        d2 += (rel[..., 1:2] - kp[:, 1]).square_()
-        d2 += (rel[..., 2:3] - kp[:, 2]).square_()
+        d2 = None
+        for i in range(3):
+            s_i = torch.cat([s_pts[:, i], shadow]).index_select(0, flat)
+            rel = s_i.view(neighb_inds.shape) - q_pts[:, i : i + 1]  # (Nq, H)
+            t = (rel.unsqueeze(-1) - kp[:, i]).square_()
+            d2 = t if d2 is None else d2.add_(t)
         w = d2.sqrt_().mul_(-1.0 / self.extent).add_(1.0).clamp_(min=0.0)
         return w.transpose(1, 2)
 
     def forward(self, q_pts, s_pts, neighb_inds, x):
+        if not (_tracked(x) or _tracked(self.weights)):
+            return self._forward_blocks(q_pts, s_pts, neighb_inds, x)
         w = self.influence(q_pts, s_pts, neighb_inds)
-        x = torch.cat([x, torch.zeros_like(x[:1])], dim=0)
-        nx = x[neighb_inds]  # (Nq, H, C_in)
+        nx = gather_rows(x, neighb_inds)  # (Nq, H, C_in)
         wf = torch.matmul(w, nx)  # (Nq, K, C_in)
         out = wf.reshape(len(wf), -1) @ self.weights.reshape(-1, self.weights.shape[2])
         n_valid = (nx.sum(dim=-1) > 0).sum(dim=-1).clamp(min=1)
         return out / n_valid.unsqueeze(1).to(out.dtype)
+
+
+    @torch.no_grad()
+    def _forward_blocks(self, q_pts, s_pts, neighb_inds, x):
+        """:meth:`forward` without autograd, the influences and the kernel sums computed
+        for blocks of queries of :data:`_BLOCK_ELEMENTS` (query, neighbour, kernel point)
+        entries, which stay in cache; the same values as in one block (``bmm`` multiplies
+        each query's matrices on their own; the tests compare both)."""
+        kp = self.kernel_points
+        Nq, H = neighb_inds.shape
+        C = x.shape[1]
+        padded = torch.cat([x, torch.zeros_like(x[:1])], dim=0)
+        # neighbours with a positive feature sum: each row's sum, gathered
+        positive = (padded.sum(dim=-1) > 0).index_select(0, neighb_inds.reshape(-1))
+        n_valid = positive.view(Nq, H).sum(dim=-1).clamp(min=1)
+        shadow = s_pts.new_full((1,), 1e6)
+        coords = [torch.cat([s_pts[:, i], shadow]) for i in range(3)]
+        wf = x.new_empty((Nq, len(kp), C))
+        step = max(1, _BLOCK_ELEMENTS // max(1, H * len(kp)))
+        for a in range(0, Nq, step):
+            nb = neighb_inds[a : a + step]
+            m, flat = nb.shape[0], nb.reshape(-1)
+            d2 = None
+            for i in range(3):  # as influence(): rel = neighbour - query, per coordinate
+                rel = coords[i].index_select(0, flat).view(m, H) - q_pts[a : a + m, i : i + 1]
+                t = (rel.unsqueeze(-1) - kp[:, i]).square_()
+                d2 = t if d2 is None else d2.add_(t)
+            w = d2.sqrt_().mul_(-1.0 / self.extent).add_(1.0).clamp_(min=0.0)
+            nx = padded.index_select(0, flat).view(m, H, C)
+            torch.matmul(w.transpose(1, 2), nx, out=wf[a : a + m])
+        out = wf.reshape(Nq, -1) @ self.weights.reshape(-1, self.weights.shape[2])
+        return out / n_valid.unsqueeze(1).to(out.dtype)
+
+
+#: (query, neighbour, kernel point) entries per block of :meth:`KPConv._forward_blocks`.
+_BLOCK_ELEMENTS = 1 << 18
 
 
 class Unary(nn.Module):
@@ -195,9 +250,9 @@ class EncoderBlock(nn.Module):
         h = self.down(x) if self.down is not None else x
         h = F.leaky_relu(instance_norm(self.conv(q, s, nb, h)), 0.1)
         h = self.up(h)
-        if self.kind == "strided":
-            padded = torch.cat([x, torch.zeros_like(x[:1])], dim=0)
-            x = padded[nb].max(dim=1).values
+        if self.kind == "strided":  # max pool (amax: no argmax when no gradient needs it)
+            g = gather_rows(x, nb)
+            x = g.max(dim=1).values if _tracked(g) else g.amax(dim=1)
         if self.shortcut is not None:
             x = self.shortcut(x)
         return F.leaky_relu(h + x, 0.1)
@@ -410,7 +465,7 @@ class Predator(nn.Module):
         for j, lin in enumerate(self.decoder):
             layer = NUM_LAYERS - 1 - j
             up = batch["upsamples"][layer - 1]
-            x = torch.cat([x, torch.zeros_like(x[:1])], dim=0)[up[:, 0]]
+            x = gather_rows(x, up[:, 0])
             x = lin(torch.cat([x, skips.pop()], dim=1))
         d = self.final_feats_dim
         feats = F.normalize(x[:, :d], p=2, dim=1)
