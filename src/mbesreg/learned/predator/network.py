@@ -124,11 +124,41 @@ def gather_rows(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     return padded.index_select(0, idx.reshape(-1)).view(*idx.shape, x.shape[1])
 
 
+@torch.no_grad()
+def _max_pool(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """``gather_rows(x, idx).amax(dim=1)`` (the max of each row's neighbours, the shadow
+    row 0) for blocks of rows gathered into one buffer: the same maxima."""
+    padded = torch.cat([x, torch.zeros_like(x[:1])], dim=0)
+    Nq, H = idx.shape
+    C = x.shape[1]
+    out = x.new_empty((Nq, C))
+    step = max(1, min(Nq, _BLOCK_ELEMENTS // max(1, H * C)))
+    buf = x.new_empty((step * H, C))
+    for a in range(0, Nq, step):
+        flat = idx[a : a + step].reshape(-1)
+        g = buf[: len(flat)]
+        torch.index_select(padded, 0, flat, out=g)
+        torch.amax(g.view(-1, H, C), dim=1, out=out[a : a + step])
+    return out
+
+
 def instance_norm(x: torch.Tensor, eps: float = 1e-5) -> torch.Tensor:
     """Normalise each channel of (N, C) features over the N points (biased variance)."""
     mean = x.mean(dim=0, keepdim=True)
     var = x.var(dim=0, unbiased=False, keepdim=True)
     return (x - mean) / torch.sqrt(var + eps)
+
+
+def _norm_act(x: torch.Tensor, relu: bool = True) -> torch.Tensor:
+    """:func:`instance_norm` of a layer's fresh output ``x``, then LeakyReLU 0.1 if
+    ``relu``; in place when no gradient is tracked (the same values)."""
+    if _tracked(x):
+        x = instance_norm(x)
+        return F.leaky_relu(x, 0.1) if relu else x
+    mean = x.mean(dim=0, keepdim=True)
+    var = x.var(dim=0, unbiased=False, keepdim=True)
+    x.sub_(mean).div_(torch.sqrt(var + 1e-5))
+    return F.leaky_relu(x, 0.1, inplace=True) if relu else x
 
 
 class KPConv(nn.Module):
@@ -180,30 +210,37 @@ class KPConv(nn.Module):
     def _forward_blocks(self, q_pts, s_pts, neighb_inds, x):
         """:meth:`forward` without autograd, the influences and the kernel sums computed
         for blocks of queries of :data:`_BLOCK_ELEMENTS` (query, neighbour, kernel point)
-        entries, which stay in cache; the same values as in one block (``bmm`` multiplies
-        each query's matrices on their own; the tests compare both)."""
+        entries in buffers allocated once, which stay in cache; the same operations on the
+        same values as in one block (``bmm`` multiplies each query's matrices on their
+        own; the tests compare both)."""
         kp = self.kernel_points
         Nq, H = neighb_inds.shape
-        C = x.shape[1]
+        K, C = len(kp), x.shape[1]
         padded = torch.cat([x, torch.zeros_like(x[:1])], dim=0)
         # neighbours with a positive feature sum: each row's sum, gathered
         positive = (padded.sum(dim=-1) > 0).index_select(0, neighb_inds.reshape(-1))
         n_valid = positive.view(Nq, H).sum(dim=-1).clamp(min=1)
         shadow = s_pts.new_full((1,), 1e6)
         coords = [torch.cat([s_pts[:, i], shadow]) for i in range(3)]
-        wf = x.new_empty((Nq, len(kp), C))
-        step = max(1, _BLOCK_ELEMENTS // max(1, H * len(kp)))
+        wf = x.new_empty((Nq, K, C))
+        step = max(1, min(Nq, _BLOCK_ELEMENTS // max(1, H * K)))
+        d2_buf, t_buf = x.new_empty((step, K, H)), x.new_empty((step, K, H))
+        kp_cols = [kp[:, i].view(1, K, 1) for i in range(3)]
+        rel_buf, nx_buf = x.new_empty(step * H), x.new_empty((step * H, C))
         for a in range(0, Nq, step):
-            nb = neighb_inds[a : a + step]
-            m, flat = nb.shape[0], nb.reshape(-1)
-            d2 = None
+            flat = neighb_inds[a : a + step].reshape(-1)
+            m = len(flat) // max(H, 1)
+            d2, t, rel, nx = d2_buf[:m], t_buf[:m], rel_buf[: m * H], nx_buf[: m * H]
             for i in range(3):  # as influence(): rel = neighbour - query, per coordinate
-                rel = coords[i].index_select(0, flat).view(m, H) - q_pts[a : a + m, i : i + 1]
-                t = (rel.unsqueeze(-1) - kp[:, i]).square_()
-                d2 = t if d2 is None else d2.add_(t)
+                torch.index_select(coords[i], 0, flat, out=rel)
+                r = rel.view(m, H).sub_(q_pts[a : a + m, i : i + 1])
+                out = d2 if i == 0 else t
+                torch.sub(r.unsqueeze(1), kp_cols[i], out=out).square_()
+                if i:
+                    d2.add_(t)
             w = d2.sqrt_().mul_(-1.0 / self.extent).add_(1.0).clamp_(min=0.0)
-            nx = padded.index_select(0, flat).view(m, H, C)
-            torch.matmul(w.transpose(1, 2), nx, out=wf[a : a + m])
+            torch.index_select(padded, 0, flat, out=nx)
+            torch.matmul(w, nx.view(m, H, C), out=wf[a : a + m])
         out = wf.reshape(Nq, -1) @ self.weights.reshape(-1, self.weights.shape[2])
         return out / n_valid.unsqueeze(1).to(out.dtype)
 
@@ -221,8 +258,7 @@ class Unary(nn.Module):
         self.relu = relu
 
     def forward(self, x):
-        x = instance_norm(self.linear(x))
-        return F.leaky_relu(x, 0.1) if self.relu else x
+        return _norm_act(self.linear(x), self.relu)
 
 
 class EncoderBlock(nn.Module):
@@ -246,16 +282,17 @@ class EncoderBlock(nn.Module):
         else:
             q, s, nb = pts[self.layer], pts[self.layer], batch["neighbors"][self.layer]
         if self.kind == "simple":
-            return F.leaky_relu(instance_norm(self.conv(q, s, nb, x)), 0.1)
+            return _norm_act(self.conv(q, s, nb, x))
         h = self.down(x) if self.down is not None else x
-        h = F.leaky_relu(instance_norm(self.conv(q, s, nb, h)), 0.1)
+        h = _norm_act(self.conv(q, s, nb, h))
         h = self.up(h)
-        if self.kind == "strided":  # max pool (amax: no argmax when no gradient needs it)
-            g = gather_rows(x, nb)
-            x = g.max(dim=1).values if _tracked(g) else g.amax(dim=1)
+        if self.kind == "strided":  # max pool over the pooling neighbourhood
+            x = gather_rows(x, nb).max(dim=1).values if _tracked(x) else _max_pool(x, nb)
         if self.shortcut is not None:
             x = self.shortcut(x)
-        return F.leaky_relu(h + x, 0.1)
+        if _tracked(h) or _tracked(x):
+            return F.leaky_relu(h + x, 0.1)
+        return F.leaky_relu(h.add_(x), 0.1, inplace=True)
 
 
 def _norm_over(x: torch.Tensor, dims, eps: float = 1e-5) -> torch.Tensor:
@@ -426,6 +463,7 @@ class Predator(nn.Module):
             first_subsampling_dl=a["first_subsampling_dl"],
             conv_radius=a["conv_radius"],
             neighbor_limits=a["neighbor_limits"],
+            nearest_upsamples=True,
         )
 
     def _gnn(self, coords0, coords1, x0, x1):

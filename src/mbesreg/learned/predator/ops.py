@@ -128,6 +128,7 @@ def collate(
     first_subsampling_dl: float = 1.0,
     conv_radius: float = 4.25,
     neighbor_limits: Sequence[int | None] | None = None,
+    nearest_upsamples: bool = False,
 ) -> Batch:
     """Per-layer KPFCNN inputs for stacked clouds (Predator: ``[src, ref]``).
 
@@ -140,6 +141,8 @@ def collate(
     * ``pools[l]`` (l < last): layer-(l+1) points in layer-l points within ``r``;
     * ``upsamples[l]`` (l < last): layer-l points in layer-(l+1) points within ``2 r``.
 
+    ``nearest_upsamples`` keeps one column of ``upsamples`` (the nearest point, column 0 of
+    the full matrix: all the network reads, at a fraction of the search).
     The last layer gets (0, 1) pools / upsamples. Indices are into the stacked arrays of the
     layer (source rows first), shadow = the stacked length of the support layer.
     """
@@ -159,8 +162,9 @@ def collate(
             dl = 2.0 * r / float(conv_radius)
             next_pts = [grid_subsample(p, dl) for p in layer_pts]
             pools.append(torch.from_numpy(_stacked_neighbors(next_pts, layer_pts, r, cap)))
+            up_cap = 1 if nearest_upsamples else cap
             upsamples.append(
-                torch.from_numpy(_stacked_neighbors(layer_pts, next_pts, 2.0 * r, cap))
+                torch.from_numpy(_stacked_neighbors(layer_pts, next_pts, 2.0 * r, up_cap))
             )
             layer_pts = next_pts
         else:
