@@ -165,3 +165,58 @@ def test_point_conv_is_max_of_mlp_over_real_edges():
     edges = torch.cat([gather_points(x, idx), gather_points(pts, idx) - qry[:, :, None]], -1)
     h = conv.mlp.lins[0](edges[valid])
     assert torch.allclose(conv.mlp.norms[0].running_mean, h.mean(0), atol=1e-5)
+
+
+def _swath(N=7000, seed=0, duplicates=0):
+    """A swath-like cloud (85 m x 230 m, 30 m of relief), centred; ``duplicates`` points
+    repeated (exact distance ties)."""
+    g = torch.Generator().manual_seed(seed)
+    p = torch.rand((1, N, 3), generator=g) * torch.tensor([85.0, 230.0, 30.0])
+    if duplicates:
+        p[0, -duplicates:] = p[0, :duplicates]
+    return p - p.mean(dim=1, keepdim=True)
+
+
+def test_cpu_searches_equal_the_torch_ones_bit_for_bit():
+    from mbesreg.learned.bathynn.ops import _fps_torch, _knn_numpy, _knn_torch, _radius_torch
+
+    pos = _swath(duplicates=40)
+    i1 = farthest_point_sampling(pos, 1400, random_start=False)
+    assert torch.equal(i1, _fps_torch(pos, 1400, torch.zeros(1, dtype=torch.long)))
+    i1 = farthest_point_sampling(pos, 1400, random_start=True,
+                                 generator=torch.Generator().manual_seed(5))  # fmt: skip
+    start = i1[:, 0]
+    assert torch.equal(i1, _fps_torch(pos, 1400, start))
+    q1 = gather_points(pos, i1)
+    # queries beyond the cloud (no neighbours), on it, and the cloud itself
+    far = torch.tensor([[[500.0, 0.0, 0.0], [0.0, -400.0, 0.0], [42.6, 115.1, 0.0]]])
+    queries = torch.cat([q1, far, pos[:, :500]], dim=1)
+    for r, cap in ((10.0, 64), (15.0, 128), (25.0, 64), (2.0, 3)):
+        idx, valid = radius_neighbours(pos, queries, r, cap)
+        want_idx, want_valid = _radius_torch(pos, queries, r, min(cap, pos.shape[1]), "index")
+        assert torch.equal(idx, want_idx) and torch.equal(valid, want_valid), r
+        assert valid.any()
+    for k in (1, 3):
+        idx, d2 = knn(q1, pos, k)
+        want_idx, want_d2 = _knn_torch(q1, pos, k)
+        assert torch.equal(idx, want_idx) and torch.equal(d2, want_d2), k
+    # duplicated points: ties that the k-d tree's candidates cannot order, searched again
+    assert _knn_numpy(pos[0].numpy(), pos[0, -50:].numpy(), 3)[2].sum() == 40
+    idx, d2 = knn(pos, pos[:, -50:], 3)
+    want_idx, want_d2 = _knn_torch(pos, pos[:, -50:], 3)
+    assert torch.equal(idx, want_idx) and torch.equal(d2, want_d2)
+
+
+def test_eval_point_conv_blocks_equal_one_block():
+    torch.manual_seed(1)
+    conv = PointConv([32 + 3, 32, 32]).eval()
+    pos = _swath(N=2000, seed=2)
+    x = torch.randn(1, 2000, 32)
+    idx, valid = radius_neighbours(pos, pos, 15.0, 128)
+    with torch.no_grad():
+        default = conv(x, pos, pos, idx, valid)
+        lin0 = conv.mlp.lins[0]
+        per_point = x @ lin0.weight[:, :32].T + pos @ lin0.weight[:, 32:].T
+        per_query = pos @ lin0.weight[:, 32:].T - lin0.bias
+        one = conv._eval_max(per_point, per_query, idx, valid, chunk=2000)
+    assert torch.equal(default, one)

@@ -229,3 +229,22 @@ def test_zoo_profile_check_ignores_calibrated_caps():
     check_profile(model, "tiny", "model.pt")  # caps are calibrated, not the profile's
     with pytest.raises(ZooError, match="first_feats_dim"):
         check_profile(model, "cpu", "model.pt")
+
+
+def test_inference_without_autograd_equals_the_training_forward():
+    # no autograd: KPConv in blocks, blocked max pooling, in-place norms; with it: the
+    # plain operations whose backward pass training uses; the same values bit for bit
+    pair = make_synthetic_pair(5, n_points=4000, size_m=(90.0, 60.0))
+    with torch.random.fork_rng():
+        torch.manual_seed(1)
+        model = build_predator("tiny").eval()
+    batch = model.collate(pair.points_src, pair.points_ref)
+    fast = _outputs(model, batch)
+    with torch.enable_grad():
+        plain = model(batch)
+    assert plain[0].requires_grad
+    for a, b in zip(fast, plain, strict=True):
+        assert torch.equal(a, b.detach())
+    conv = model.encoder[3].conv  # more queries than one block holds
+    q, nb = batch["points"][1], batch["neighbors"][1]
+    assert len(q) * nb.shape[1] * len(conv.kernel_points) > 2 * (1 << 18)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 
 from mbesreg.learned.data import make_synthetic_pair
 from mbesreg.learned.predator.kernels import center_disposition, layer_kernel_points
@@ -131,3 +132,16 @@ def test_kernel_points_center_disposition():
     assert a.dtype == np.float32
     # scaled by the radius, rotated about z only: the heights keep their distribution
     np.testing.assert_allclose(np.linalg.norm(a[1:], axis=1), 0.66 * 4.25, atol=0.15)
+
+
+def test_nearest_upsamples_are_the_first_column():
+    pair = make_synthetic_pair(4, n_points=3000, size_m=(80.0, 60.0))
+    clouds = [pair.points_src, pair.points_ref]
+    limits = [30, 40, 50, 50]
+    full = collate(clouds, conv_radius=4.25, neighbor_limits=limits)
+    near = collate(clouds, conv_radius=4.25, neighbor_limits=limits, nearest_upsamples=True)
+    for lvl in range(3):
+        assert near["upsamples"][lvl].shape == (full["upsamples"][lvl].shape[0], 1)
+        assert torch.equal(near["upsamples"][lvl][:, 0], full["upsamples"][lvl][:, 0])
+    for key in ("neighbors", "pools"):
+        assert all(torch.equal(a, b) for a, b in zip(near[key], full[key], strict=True))

@@ -86,6 +86,46 @@ def test_dag_dry_run(config, tmp_path):
     assert not list(tmp_path.glob("results/*"))
 
 
+def test_one_descriptors_job_per_shard_serves_every_method_of_a_model(tmp_path):
+    # Predator with Open3D's and with the 4-DoF RANSAC (the model zoo's weights, shared) and
+    # the two-stage method on the 4-DoF one: once the submaps exist, the dry run has one
+    # descriptors job per shard, an input of both methods' prediction jobs of that shard;
+    # the two-stage method reads the 4-DoF method's predictions instead
+    cfg = yaml.safe_load(TINY.read_text())
+    zoo = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())["methods"]
+    names = ("gicp_small", "predator", "predator_4dof", "predator_4dof_gicp")
+    cfg["methods"] = {m: zoo[m] for m in names}
+    for m in ("predator", "predator_4dof"):
+        cfg["methods"][m]["weights"] = str(ROOT / zoo[m]["weights"])
+    config = tmp_path / "shared.yaml"
+    config.write_text(yaml.safe_dump(cfg))
+    args = ("-s", SNAKEFILE, "-d", str(tmp_path), "--cores", "2", "--configfile", str(config))
+    _snakemake(*args, "--", "results/tiny-sim/submaps/manifest.parquet")
+    p = _snakemake(*args, "-n")
+    jobs = _job_counts(p.stdout)
+    assert jobs["import_weights"] == 2
+    assert jobs["descriptors"] == N_SHARDS
+    assert jobs["predict_shard"] == len(names) * N_SHARDS
+    outputs = re.findall(r"rule descriptors:\n\s+input: .*\n\s+output: (\S+)", p.stdout)
+    want = [f"results/tiny-sim/descriptors/predator/shard~{i}.parquet" for i in range(N_SHARDS)]
+    assert sorted(outputs) == want
+    jobs_in = dict(
+        (out, inp.split(", "))
+        for inp, out in re.findall(
+            r"rule predict_shard:\n\s+input: (.*)\n\s+output: results/tiny-sim/predictions/"
+            r"(\w+/shards/shard~\d+)\.parquet",
+            p.stdout,
+        )
+    )
+    for i in range(N_SHARDS):
+        for m in ("predator", "predator_4dof"):
+            assert want[i] in jobs_in[f"{m}/shards/shard~{i}"], m
+        two_stage = jobs_in[f"predator_4dof_gicp/shards/shard~{i}"]
+        assert not any("/descriptors/" in f for f in two_stage)
+        assert any("/predictions/predator_4dof/test/" in f for f in two_stage)
+        assert not any("/descriptors/" in f for f in jobs_in[f"gicp_small/shards/shard~{i}"])
+
+
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
     work = tmp_path_factory.mktemp("tiny_run")

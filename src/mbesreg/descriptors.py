@@ -32,7 +32,7 @@ one row per pair, in shard order: ``pair_id``,
 ``status`` (``ok``, ``timeout`` or ``error: <message>``), ``seconds`` (the wall time of
 ``describe``, or until the failure), ``points_sha256`` (of the two clouds' float32 bytes,
 source then reference), and per array ``name`` of the adapter's ``DESCRIPTOR_ARRAYS``
-two columns: ``name`` (the values, flattened, of its dtype) and ``name_shape`` (int64;
+(by name) two columns: ``name`` (the values, flattened, of its dtype) and ``name_shape`` (int64;
 both null when the status is not ``ok``). The file's key-value metadata
 ``mbesreg.descriptors`` is a JSON header: ``format``, ``version``, ``set``, ``adapter``,
 ``params`` (the descriptor parameters), ``model_sha256`` (of the checkpoint that computed
@@ -135,9 +135,9 @@ def points_sha256(points_src, points_ref) -> str:
 
 
 def descriptor_schema(arrays: dict[str, str]) -> pa.Schema:
-    """The cache table's schema for ``arrays`` (name -> numpy dtype name)."""
+    """The cache table's schema for ``arrays`` (name -> numpy dtype name; by name)."""
     fields = list(_BASE_FIELDS)
-    for name, dtype in arrays.items():
+    for name, dtype in sorted(arrays.items()):
         fields.append((name, pa.list_(pa.from_numpy_dtype(np.dtype(dtype)))))
         fields.append((f"{name}_shape", pa.list_(pa.int64())))
     return pa.schema(fields)
@@ -182,7 +182,7 @@ def write_descriptors(records: list[DescriptorRecord], out_path: str | Path, hea
         "seconds": pa.array([float(r.seconds) for r in records], pa.float64()),
         "points_sha256": pa.array([r.points_sha256 for r in records], pa.string()),
     }
-    for name, dtype in arrays.items():
+    for name, dtype in sorted(arrays.items()):
         values, shapes = [], []
         for r in records:
             a = None if r.arrays is None else r.arrays.get(name)
