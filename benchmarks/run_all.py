@@ -6,10 +6,11 @@ baseline in the same run, single-threaded where it compares methods): the metric
 stop of Open3D's ICP/GICP (bench_open3d_stall, 4 pairs per level; information), the whole
 pipeline (bench_pipeline, from the last default run; ``--run`` to run it first), the
 full-profile learned models' memory (bench_memory) and one FCGF training step against the
-pre-optimisation sparse convolution (bench_fcgf_step, 2 threads), and the learned methods'
-targets on the last default run (bench_learning --targets: the model zoo's models; its
-training runs are separate). Prints their target lines and a closing count; exits non-zero
-when any target is missed.
+pre-optimisation sparse convolution (bench_fcgf_step, 2 threads), Predator's and BathyNN's
+inference on one core and the shared descriptors against the code before them
+(bench_learned_inference), and the learned methods' targets on the last default run
+(bench_learning --targets: the model zoo's models; its training runs are separate). Prints
+their target lines and a closing count; exits non-zero when any target is missed.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ BENCHES = (
     "bench_pipeline",
     "bench_memory",
     "bench_fcgf_step",
+    "bench_learned_inference",
     "bench_learning",
 )
 #: Extra arguments per script.

@@ -114,3 +114,29 @@ def test_fcgf_step_baseline_and_new_convolution_agree():
     s = bench_fcgf_step.summarize(res)
     assert s["ratio"] == pytest.approx(s["baseline"]["median"] / s["new"]["median"])
     assert not torch.are_deterministic_algorithms_enabled()  # restored
+
+
+def test_learned_inference_bookkeeping():
+    import json
+
+    import bench_learned_inference as bench
+    import numpy as np
+    import pandas as pd
+
+    s = bench.summarize([{"wall": 1.0, "cpu": 0.5}, {"wall": 3.0, "cpu": 0.7},
+                         {"wall": 2.0, "cpu": 0.9}])  # fmt: skip
+    assert s["wall"] == {"mean": 2.0, "median": 2.0, "total": 6.0}
+    assert s["cpu"]["mean"] == pytest.approx(0.7) and s["cpu"]["total"] == pytest.approx(2.1)
+    a = {"f": np.array([[1.0, 2.0]], np.float32), "i": np.array([3, 4])}
+    assert bench.compare_arrays(a, {k: v.copy() for k, v in a.items()}) == (True, 0.0)
+    b = {"f": np.array([[1.0, 2.5]], np.float32), "i": np.array([3, 4])}
+    assert bench.compare_arrays(a, b) == (False, 0.5)
+    assert bench.compare_arrays(a, {"f": a["f"][:, :1], "i": a["i"]}) == (False, float("inf"))
+
+    def rows(rt, ransac_s, status="ok"):
+        d = {"n": 3, "seconds_ransac": ransac_s, "coarse": {"runtime_s": rt, "iterations": 5}}
+        return pd.DataFrame({"pair_id": ["p"], "status": [status], "runtime_s": [rt],
+                             "diagnostics": [json.dumps(d)]})  # fmt: skip
+
+    assert bench._same_rows(rows(1.0, 0.2), rows(9.0, 0.7))  # timers left out at any depth
+    assert not bench._same_rows(rows(1.0, 0.2), rows(1.0, 0.2, status="timeout"))
