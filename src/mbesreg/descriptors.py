@@ -27,24 +27,25 @@ split their work in two: ``describe`` (the network: keypoints, descriptors, scor
   predictions (``reuse_coarse``) reads no descriptors: it already pays them through the
   coarse method's recorded runtime.
 
-The cache file is a parquet table (zstd; about 1.7 MB per pair of two 7000-point clouds),
-one row per pair, in shard order: ``pair_id``,
-``status`` (``ok``, ``timeout`` or ``error: <message>``), ``seconds`` (the wall time of
-``describe``, or until the failure), ``points_sha256`` (of the two clouds' float32 bytes,
-source then reference), and per array ``name`` of the adapter's ``DESCRIPTOR_ARRAYS``
-(by name) two columns: ``name`` (the values, flattened, of its dtype) and ``name_shape`` (int64;
-both null when the status is not ``ok``). The file's key-value metadata
-``mbesreg.descriptors`` is a JSON header: ``format``, ``version``, ``set``, ``adapter``,
-``params`` (the descriptor parameters), ``model_sha256`` (of the checkpoint that computed
-them), ``arrays`` and ``seed``. The same rows and header give the same bytes; two runs
-differ only in ``seconds``. :func:`open_descriptors` refuses, naming the file, a file that
-is not such a table, a header of another adapter, model or parameters, and missing pairs;
+The cache file is a parquet table (zstd; about 1.7 MB per pair of two 7000-point
+clouds), one row per pair, in shard order: ``pair_id``, ``status`` (``ok``, ``timeout`` or
+``error: <message>``), ``seconds`` (the wall time of ``describe``, or until the failure),
+``points_sha256`` (of the two clouds' float32 bytes, source then reference), and for each
+array ``name`` of the adapter's ``DESCRIPTOR_ARRAYS`` (sorted by name) two columns:
+``name`` (the values, flattened, of its dtype) and ``name_shape`` (int64; both null when
+the status is not ``ok``). The file's key-value metadata ``mbesreg.descriptors`` is a JSON
+header: ``format``, ``version``, ``set``, ``adapter``, ``params`` (the descriptor
+parameters), ``model_sha256`` (of the checkpoint that computed them), ``arrays`` and
+``seed``. The same rows and header give the same bytes; two runs differ only in
+``seconds``. :func:`open_descriptors` refuses, naming the file, a file that is not such a
+table, a header of another adapter, model or parameters, missing pairs and corrupt arrays;
 :meth:`DescriptorCache.record` refuses a pair whose clouds have another sha256.
 
 Seeds: ``describe`` gets ``pair_seed(pair_id, adapter)`` (:func:`mbesreg.predict.pair_seed`)
 as ``context.descriptor_seed``, cached or not, so every method of a set sees the same
 descriptors; only BathyNN draws random numbers there (its point order and the start of its
-farthest-point sampling). The RANSAC of each method keeps its own per-method seed.
+farthest-point sampling). The RANSAC of each method keeps its own per-method seed. Design notes:
+docs/decisions/descriptor-cache.md.
 """
 
 from __future__ import annotations

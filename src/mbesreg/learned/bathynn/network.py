@@ -156,7 +156,6 @@ class PointConv(nn.Module):
         out = out.max(dim=2).values
         return torch.where(valid.any(-1, keepdim=True), out, torch.zeros_like(out))
 
-
     @torch.no_grad()
     def _eval_max(self, per_point, per_query, idx, valid, chunk: int = _EVAL_CHUNK):
         """The eval-mode forward: BN is per channel, so run the grid of (query, slot)

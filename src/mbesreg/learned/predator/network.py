@@ -205,7 +205,6 @@ class KPConv(nn.Module):
         n_valid = (nx.sum(dim=-1) > 0).sum(dim=-1).clamp(min=1)
         return out / n_valid.unsqueeze(1).to(out.dtype)
 
-
     @torch.no_grad()
     def _forward_blocks(self, q_pts, s_pts, neighb_inds, x):
         """:meth:`forward` without autograd, the influences and the kernel sums computed
