@@ -10,7 +10,8 @@ into a temporary folder and imported by worker processes (``PYTHONPATH``): nothi
 reimplemented here. The pairs are the default config's test pairs
 (:func:`_common.default_test_pairs`: ``results/dotson-sim`` or rebuilt), the models the
 zoo's ``cpu`` weights. Every worker runs on one thread (``torch.set_num_threads(1)``,
-``OMP_NUM_THREADS=1``).
+``OMP_NUM_THREADS=1``). ``--pairs-dir`` takes another run's test pairs instead (e.g. the
+tiny config's ``results/tiny-sim/pairs/test``).
 
 1. **Inference per pair.** Two workers, the baseline and this checkout, take the pairs in
    turn (pair i: baseline, then new, so both see the same load): Predator's ``infer``
@@ -77,12 +78,17 @@ def _pairs(pairs_dir: str):
     from mbesreg.pairs import open_pairs
 
     out = []
-    for r in LEVELS:
+    for r in _levels(pairs_dir):
         d = open_pairs(*_level_files(pairs_dir, r))
         for j in range(len(d.table)):
             out.append((str(d.table["pair_id"].iloc[j]), np.asarray(d.src[j], dtype=np.float64),
                         np.asarray(d.ref[j], dtype=np.float64)))  # fmt: skip
     return out
+
+
+def _levels(pairs_dir: str) -> list[str]:
+    """The levels whose pairs ``pairs_dir`` holds."""
+    return [r for r in LEVELS if Path(_level_files(pairs_dir, r)[0]).is_file()]
 
 
 def _level_files(pairs_dir: str, r: str) -> tuple[str, str]:
@@ -145,7 +151,7 @@ def trio_worker(variant: str, model: str, pairs_dir: str, per_level: int, out_di
     methods = _trio_methods(model)
     weights = str(ROOT / methods[model]["weights"])
     blocks = []
-    for r in LEVELS:
+    for r in _levels(pairs_dir):
         p, c = _level_files(pairs_dir, r)
         n = len(open_pairs(p, c).table)
         blocks.append((p, c, 0, n if per_level <= 0 else min(per_level, n)))
@@ -308,7 +314,7 @@ def _recall(path: Path, pairs_dir: str) -> float:
 
     df = pd.read_parquet(path)
     gt = {}
-    for r in LEVELS:
+    for r in _levels(pairs_dir):
         d = open_pairs(*_level_files(pairs_dir, r))
         for j in range(len(d.table)):
             gt[str(d.table["pair_id"].iloc[j])] = d.T_ref_src_gt(j)
@@ -418,6 +424,8 @@ def main(argv=None) -> int:
     ap.add_argument("--trio-pairs", type=int, default=4,
                     help="pairs per level in part 2 (0: all, -1: skip part 2)")  # fmt: skip
     ap.add_argument("--models", nargs="+", default=list(MODELS), choices=MODELS)
+    ap.add_argument("--pairs-dir", default=None,
+                    help="other pairs (a run's results/<survey>/pairs/test)")  # fmt: skip
     args = ap.parse_args(argv)
     sys.path.insert(0, str(HERE))
     from _common import default_test_pairs, print_targets
@@ -427,11 +435,14 @@ def main(argv=None) -> int:
         (tmp / "baseline").mkdir()
         (tmp / "pairs").mkdir()
         base_src = baseline_src(args.baseline_rev, tmp / "baseline")
-        _, where = default_test_pairs(tmp / "pairs")
-        pairs_dir = where if where != "rebuilt from config" else str(tmp / "pairs")
+        if args.pairs_dir:
+            pairs_dir = str(Path(args.pairs_dir).resolve())
+        else:
+            _, where = default_test_pairs(tmp / "pairs")
+            pairs_dir = where if where != "rebuilt from config" else str(tmp / "pairs")
         inf = inference(args.models, pairs_dir, base_src, tmp, args.pairs)
         n = next(iter(inf.values()))["n"]
-        print(f"# {n} default test pairs ({pairs_dir}); baseline: src of "
+        print(f"# {n} test pairs ({pairs_dir}); baseline: src of "
               f"{args.baseline_rev}; one thread each; seconds per pair")  # fmt: skip
         targets = report_inference(inf)
         if args.trio_pairs >= 0:

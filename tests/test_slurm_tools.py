@@ -120,6 +120,9 @@ def test_profile_takes_account_and_partitions_from_the_environment():
     assert "train_model:slurm_partition='cpu'" in d["set-resources"]
     assert d["executor"] == "slurm"
     assert "predict_shard=predict" in d["groups"] and "metrics=metrics" in d["groups"]
+    # a model's descriptors jobs: bundled with the prediction shards that read them
+    assert "descriptors=predict" in d["groups"]
+    assert "descriptors:mem_mb=2500" in d["set-resources"]
     env["MBESREG_SLURM_GPU_PARTITION"] = "gpu"
     d = json.loads(_parse_profile(env).stdout)
     assert "train_model:slurm_partition='gpu'" in d["set-resources"]

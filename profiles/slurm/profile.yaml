@@ -92,6 +92,13 @@ set-resources:
     mem_mb: "2500 if hasattr(input, 'model') else 1000"
     runtime: "60 * attempt"
     gpu: 0
+  # One shard's descriptors of one learned model (the shards of predict_shard), read by
+  # the prediction shards of every method of that model: the model's inference alone, so
+  # the memory of a learned shard and at most its runtime.
+  descriptors:
+    mem_mb: 2500
+    runtime: "60 * attempt"
+    gpu: 0
   # 390 MB at paper scale (one method, all five levels, 4720 pairs; ~2 min)
   metrics:
     mem_mb: 1000
@@ -118,8 +125,10 @@ set-resources:
 # `cores` above): 1 CPU, up to 2.5 GB, up to 8 x 60 min for the predictions (at paper
 # scale typically 15-30 min), 4 x 30 min for the metrics. Bundles mix methods, and
 # Snakemake refuses a group whose jobs ask for different strings (partition), so every
-# predict_shard job asks for the CPU partition (gpu: 0 above).
+# predict_shard job asks for the CPU partition (gpu: 0 above). A descriptors job joins the
+# component of the prediction shards that read it (its model's methods, that shard).
 groups:
+  descriptors: predict
   predict_shard: predict
   metrics: metrics
 group-components:
