@@ -303,7 +303,9 @@ def test_example_method_package_joins_the_benchmark(tiny_run, tmp_path):
                     "--no-build-isolation", "--target", str(site), str(src)],
                    check=True, capture_output=True)  # fmt: skip
     assert (site / "grid_gicp.py").is_file()
-    env = {**os.environ, "PYTHONPATH": str(site)}
+    # the site folder first; an existing PYTHONPATH (a checkout's src/) stays behind it
+    paths = [str(site), os.environ.get("PYTHONPATH", "")]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in paths if p)}
     work = tmp_path / "run"
     shutil.copytree(tiny_run, work, symlinks=True)
     extra = src / "tiny-with-grid-gicp.yaml"
