@@ -121,6 +121,9 @@ def test_profile_takes_account_and_partitions_from_the_environment():
     assert d["executor"] == "slurm"
     assert "predict_shard=predict-{method}" in d["groups"] and "metrics=metrics" in d["groups"]
     assert "predict-{method}=8" in d["group-components"]
+    # a model's descriptors jobs: bundled with the prediction shards that read them
+    assert "descriptors=descriptors-{descriptor_set}" in d["groups"]
+    assert "descriptors:mem_mb=2500" in d["set-resources"]
     env["MBESREG_SLURM_GPU_PARTITION"] = "gpu"
     d = json.loads(_parse_profile(env).stdout)
     assert "train_model:slurm_partition='gpu'" in d["set-resources"]

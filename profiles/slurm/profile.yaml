@@ -95,6 +95,13 @@ set-resources:
     mem_mb: "2500 if hasattr(input, 'model') else 1500"
     runtime: "60 * attempt"
     gpu: 0
+  # One shard's descriptors of one learned model (the shards of predict_shard), read by
+  # the prediction shards of every method of that model: the model's inference alone, so
+  # the memory of a learned shard and at most its runtime.
+  descriptors:
+    mem_mb: 2500
+    runtime: "60 * attempt"
+    gpu: 0
   # 390 MB at paper scale (one method, all five levels, 4720 pairs; ~2 min)
   metrics:
     mem_mb: 1000
@@ -124,12 +131,16 @@ set-resources:
 # after another (see `cores` above): 1 CPU, up to 2.5 GB, up to 8 x 60 min for the
 # predictions (at paper scale typically 15-30 min), 4 x 30 min for the metrics. Snakemake
 # refuses a group whose jobs ask for different strings (partition), so every predict_shard
-# job asks for the CPU partition (gpu: 0 above).
+# job asks for the CPU partition (gpu: 0 above). A model's descriptors jobs (one per shard,
+# read by the shards of every method of that model) go 8 to a submission in their own group
+# "descriptors-<set>".
 groups:
+  descriptors: descriptors-{descriptor_set}
   predict_shard: predict-{method}
   metrics: metrics
 group-components:
   predict-{method}: 8
+  descriptors-{descriptor_set}: 8
   metrics: 4
 # Shared filesystem between login and compute nodes (the SLURM default).
 shared-fs-usage: [persistence, input-output, sources, source-cache, software-deployment,

@@ -11,7 +11,8 @@ finishes.
 Output columns (a contract, see :data:`PREDICTION_COLUMNS`): ``pair_id``,
 ``T_ref_src_pred`` (16 float64, row-major), ``success`` (the protocol's rule), ``status``
 (the method's own signal), ``runtime_s`` (the registration call only, plus the recorded
-runtime of a stored stage it reused: ``MethodResult.runtime_extra_s``), ``iterations``,
+runtime of the stored results it used: the pair's cached descriptors, see
+:mod:`mbesreg.descriptors`, and a stored stage, ``MethodResult.runtime_extra_s``), ``iterations``,
 ``fitness``, ``inlier_rmse``, ``corr_src``/``corr_ref`` (int32 lists for feature methods,
 else null), ``n_correspondences``, ``diagnostics`` (JSON), ``method``, ``adapter``,
 ``threads``.
@@ -20,12 +21,6 @@ else null), ``n_correspondences``, ``diagnostics`` (JSON), ``method``, ``adapter
 from __future__ import annotations
 
 import json
-import os
-import socket
-import subprocess
-import sys
-import time
-from multiprocessing.connection import Connection
 from pathlib import Path
 
 import numpy as np
@@ -35,14 +30,19 @@ import pyarrow.parquet as pq
 from tqdm.auto import tqdm
 
 from ._atomic import atomic_file
+from .descriptors import open_descriptors
 from .methods import adapter_import_root, adapter_info, protocol_success, resolve_params
 from .methods.base import pair_seed
-from .pairs import open_pairs
+from .pair_worker import PairWorker, failure_status, pair_tasks
 
 __all__ = [
     "PREDICTION_COLUMNS",
     "PREDICTION_SCHEMA",
+    "PairWorker",
+    "failure_status",
     "gather_predictions",
+    "job_blocks",
+    "pair_tasks",
     "prediction_row",
     "run_pairs",
     "run_shard",
@@ -69,83 +69,6 @@ PREDICTION_SCHEMA = pa.schema(
     ]
 )
 PREDICTION_COLUMNS = tuple(PREDICTION_SCHEMA.names)
-
-_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
-
-
-def _fd_or_none(stream):
-    try:
-        stream.flush()
-        return stream.fileno()
-    except (AttributeError, OSError, ValueError):
-        return None
-
-
-class _Worker:
-    """A worker interpreter (see :mod:`mbesreg._worker`) and its connection."""
-
-    def __init__(self, adapter, target, model_from, params, threads, model_path, device,
-                 timeout_s, import_root=None):  # fmt: skip
-        parent_sock, child_sock = socket.socketpair()
-        env = dict(os.environ)
-        for k in _THREAD_VARS:
-            env[k] = str(threads)
-        src_dir = str(Path(__file__).resolve().parents[1])
-        paths = [src_dir, import_root, env.get("PYTHONPATH")]
-        env["PYTHONPATH"] = os.pathsep.join(p for p in paths if p)
-        fd = child_sock.fileno()
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "mbesreg._worker", str(fd)],
-            pass_fds=[fd],
-            env=env,
-            stdin=subprocess.DEVNULL,
-            # the worker's messages go where ours go (the job's log under Snakemake)
-            stdout=_fd_or_none(sys.stdout),
-            stderr=_fd_or_none(sys.stderr),
-        )
-        child_sock.close()
-        self.parent = Connection(parent_sock.detach())
-        self.parent.send(
-            (target, model_from, params, threads, str(model_path) if model_path else None, device)
-        )
-        # importing Open3D / torch and loading a model take a while: allow a generous start
-        if not self.parent.poll(max(120.0, timeout_s)):
-            self.kill()
-            raise RuntimeError(f"the {adapter} worker did not start")
-        try:
-            kind, msg = self.parent.recv()
-        except EOFError as e:
-            code = self.proc.wait(10)
-            raise RuntimeError(f"the {adapter} worker died at start (exit code {code})") from e
-        if kind == "fatal":
-            self.kill()
-            raise RuntimeError(f"cannot start method adapter {adapter!r}: {msg}")
-
-    @property
-    def exitcode(self):
-        """The worker's exit code, waiting briefly for a dying worker to be reaped."""
-        try:
-            return self.proc.wait(5)
-        except subprocess.TimeoutExpired:
-            return None
-
-    def kill(self):
-        if self.proc.poll() is None:
-            self.proc.kill()
-        self.proc.wait(10)
-        self.parent.close()
-
-    def stop(self):
-        try:
-            self.parent.send(None)
-        except (BrokenPipeError, OSError):
-            pass
-        try:
-            self.proc.wait(10)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait(5)
-        self.parent.close()
 
 
 def prediction_row(pair_id: str, T, *, method: str, adapter: str, threads: int, status: str,
@@ -254,6 +177,14 @@ def run_shard(
                      desc=f"shard {shard}", **kwargs)  # fmt: skip
 
 
+def job_blocks(pairs_paths, clouds_paths, layout) -> list[tuple]:
+    """A shard job's ``blocks`` for :func:`run_pairs`: ``(pairs_path, clouds_path, start,
+    stop)`` from its input files and its layout (``(split, level, start, stop)`` per
+    block, in the order of the files)."""
+    return [(p, c, a, b) for p, c, (_, _, a, b) in zip(pairs_paths, clouds_paths, layout,
+                                                        strict=True)]  # fmt: skip
+
+
 def run_pairs(
     blocks,
     out_path: str | Path,
@@ -269,6 +200,7 @@ def run_pairs(
     adapter_module: str | None = None,
     desc: str = "",
     stored_coarse: list[str | Path] | None = None,
+    stored_descriptors: list[str | Path] | None = None,
 ) -> pd.DataFrame:
     """Register every pair of ``blocks`` in one worker and write the rows (atomically).
 
@@ -280,6 +212,13 @@ def run_pairs(
     ``stored_coarse``: prediction files of a ``two_stage`` method's coarse method; each
     pair's row reaches the adapter as ``context.stored["coarse"]`` (:func:`stored_rows`), and
     a pair missing from them becomes a failed row saying so.
+    ``stored_descriptors``: descriptor cache files (:mod:`mbesreg.descriptors`) of this
+    method's model holding every pair of ``blocks``; each pair's descriptors reach the
+    adapter as ``context.stored["descriptors"]``, their recorded seconds are added to the
+    pair's ``runtime_s`` and taken from its timeout, and a pair whose descriptors failed
+    gets their status (``timeout``, ``error: ...``). A cache of another model, other
+    parameters, other pairs or other clouds raises ``ValueError`` naming the file.
+    Every pair's descriptor seed is ``pair_seed(pair_id, adapter)``, cached or not.
     """
     try:
         info = adapter_info(adapter)
@@ -290,15 +229,18 @@ def run_pairs(
     if adapter_module:
         target = adapter_module if ":" in adapter_module else f"{adapter_module}:register"
     model_from = "checkpoint" if info.learned else ("params" if info.loads_model else None)
-    opened = [(open_pairs(p, c), int(a), int(b)) for p, c, a, b in blocks]
-    tasks = [(data, j, str(data.table["pair_id"].iloc[j])) for data, a, b in opened
-             for j in range(a, b)]  # fmt: skip
+    tasks = pair_tasks(blocks)
     stored = None
     if stored_coarse:  # only this shard's rows of the coarse method's level files
         stored = stored_rows(stored_coarse, [pair_id for _, _, pair_id in tasks])
+    cache = None
+    if stored_descriptors:
+        cache = open_descriptors(stored_descriptors, [pair_id for _, _, pair_id in tasks],
+                                 adapter=adapter, params=params, model_path=model_path)  # fmt: skip
     rows = []
-    worker = None
-    try:
+    worker = PairWorker(adapter, target, model_from, params, threads, model_path, device,
+                        pair_timeout_s, adapter_import_root(adapter))  # fmt: skip
+    with worker:
         for data, j, pair_id in tqdm(tasks, desc=f"{method} {desc}".strip(), unit="pair",
                                      disable=not progress):  # fmt: skip
             if stored is not None and pair_id not in stored:
@@ -307,88 +249,29 @@ def run_pairs(
                                  f"error: no stored coarse prediction for this pair in {names}",
                                  0.0))  # fmt: skip
                 continue
-            pair_stored = {"coarse": stored[pair_id]} if stored is not None else None
+            pair_stored = {"coarse": stored[pair_id]} if stored is not None else {}
             src = np.asarray(data.src[j])
             ref = np.asarray(data.ref[j])
+            extra_s, timeout_s = 0.0, pair_timeout_s
+            if cache is not None:
+                rec = cache.record(pair_id, src, ref)
+                if rec.status != "ok":
+                    rows.append(_row(pair_id, method, adapter, threads, np.eye(4), rec.status,
+                                     rec.seconds))  # fmt: skip
+                    continue
+                pair_stored["descriptors"] = {"arrays": rec.arrays, "seconds": rec.seconds}
+                extra_s, timeout_s = rec.seconds, pair_timeout_s - rec.seconds
             T_gt = data.T_ref_src_gt(j) if info.needs_gt else None
-            if worker is None:
-                worker = _Worker(
-                    adapter,
-                    target,
-                    model_from,
-                    params,
-                    threads,
-                    model_path,
-                    device,
-                    pair_timeout_s,
-                    adapter_import_root(adapter),
-                )
-            worker.parent.send((src, ref, T_gt, pair_seed(pair_id, method), pair_id, pair_stored))
-            t0 = time.perf_counter()
-            if not worker.parent.poll(pair_timeout_s):
-                worker.kill()
-                worker = None
-                rows.append(
-                    _row(
-                        pair_id,
-                        method,
-                        adapter,
-                        threads,
-                        np.eye(4),
-                        "timeout",
-                        time.perf_counter() - t0,
-                    )
-                )
-                continue
-            try:
-                kind, payload = worker.parent.recv()
-            except (EOFError, OSError):
-                code = worker.exitcode
-                worker.kill()
-                worker = None
-                rows.append(
-                    _row(
-                        pair_id,
-                        method,
-                        adapter,
-                        threads,
-                        np.eye(4),
-                        f"error: worker died (exit code {code})",
-                        time.perf_counter() - t0,
-                    )
-                )
-                continue
+            task = (src, ref, T_gt, pair_seed(pair_id, method), pair_id, pair_stored or None,
+                    pair_seed(pair_id, adapter))  # fmt: skip
+            kind, payload, seconds = worker.run(task, timeout_s)
             if kind == "ok":
                 res, dt = payload
-                rows.append(
-                    _row(
-                        pair_id,
-                        method,
-                        adapter,
-                        threads,
-                        res.T_ref_src_pred,
-                        res.status,
-                        dt,
-                        res,
-                        baseline=info.baseline,
-                    )
-                )
+                rows.append(_row(pair_id, method, adapter, threads, res.T_ref_src_pred,
+                                 res.status, dt + extra_s, res, info.baseline))  # fmt: skip
             else:
-                msg, _tb = payload
-                rows.append(
-                    _row(
-                        pair_id,
-                        method,
-                        adapter,
-                        threads,
-                        np.eye(4),
-                        f"error: {msg}",
-                        time.perf_counter() - t0,
-                    )
-                )
-    finally:
-        if worker is not None:
-            worker.stop()
+                rows.append(_row(pair_id, method, adapter, threads, np.eye(4),
+                                 failure_status(kind, payload), seconds + extra_s))  # fmt: skip
     return write_predictions(pd.DataFrame(rows, columns=list(PREDICTION_COLUMNS)), out_path)
 
 

@@ -109,11 +109,56 @@ PREDATOR_PROFILES: dict[str, dict] = {
 }
 
 
+def _tracked(x: torch.Tensor) -> bool:
+    return torch.is_grad_enabled() and x.requires_grad
+
+
+def gather_rows(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """Rows ``idx`` (any int64 shape) of ``x`` (N, C) padded with a zero row at index N (the
+    shadow neighbour): ``(*idx.shape, C)``. Without autograd, ``index_select`` of the flat
+    indices: the same copy as ``x[idx]``, several times faster on CPU; with it, ``x[idx]``,
+    whose backward pass accumulates the gradient as training always has."""
+    padded = torch.cat([x, torch.zeros_like(x[:1])], dim=0)
+    if _tracked(padded):
+        return padded[idx]
+    return padded.index_select(0, idx.reshape(-1)).view(*idx.shape, x.shape[1])
+
+
+@torch.no_grad()
+def _max_pool(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """``gather_rows(x, idx).amax(dim=1)`` (the max of each row's neighbours, the shadow
+    row 0) for blocks of rows gathered into one buffer: the same maxima."""
+    padded = torch.cat([x, torch.zeros_like(x[:1])], dim=0)
+    Nq, H = idx.shape
+    C = x.shape[1]
+    out = x.new_empty((Nq, C))
+    step = max(1, min(Nq, _BLOCK_ELEMENTS // max(1, H * C)))
+    buf = x.new_empty((step * H, C))
+    for a in range(0, Nq, step):
+        flat = idx[a : a + step].reshape(-1)
+        g = buf[: len(flat)]
+        torch.index_select(padded, 0, flat, out=g)
+        torch.amax(g.view(-1, H, C), dim=1, out=out[a : a + step])
+    return out
+
+
 def instance_norm(x: torch.Tensor, eps: float = 1e-5) -> torch.Tensor:
     """Normalise each channel of (N, C) features over the N points (biased variance)."""
     mean = x.mean(dim=0, keepdim=True)
     var = x.var(dim=0, unbiased=False, keepdim=True)
     return (x - mean) / torch.sqrt(var + eps)
+
+
+def _norm_act(x: torch.Tensor, relu: bool = True) -> torch.Tensor:
+    """:func:`instance_norm` of a layer's fresh output ``x``, then LeakyReLU 0.1 if
+    ``relu``; in place when no gradient is tracked (the same values)."""
+    if _tracked(x):
+        x = instance_norm(x)
+        return F.leaky_relu(x, 0.1) if relu else x
+    mean = x.mean(dim=0, keepdim=True)
+    var = x.var(dim=0, unbiased=False, keepdim=True)
+    x.sub_(mean).div_(torch.sqrt(var + 1e-5))
+    return F.leaky_relu(x, 0.1, inplace=True) if relu else x
 
 
 class KPConv(nn.Module):
@@ -135,26 +180,72 @@ class KPConv(nn.Module):
     def influence(self, q_pts, s_pts, neighb_inds) -> torch.Tensor:
         """(Nq, K, H) kernel point influences on the neighbours (no gradient: the points
         and the kernel points are fixed)."""
-        shadow = torch.full_like(s_pts[:1], 1e6)
-        s_pts = torch.cat([s_pts, shadow], dim=0)
-        rel = s_pts[neighb_inds] - q_pts.unsqueeze(1)  # (Nq, H, 3)
         kp = self.kernel_points
-        # |rel - kp| per coordinate (3 (Nq, H, K) passes; 1.7x faster than a norm over a
+        flat = neighb_inds.reshape(-1)
+        shadow = s_pts.new_full((1,), 1e6)
+        # |rel - kp| coordinate by coordinate, rel = neighbour - query: three (Nq, H, K)
+        # passes over contiguous per-coordinate gathers (1.7x faster than a norm over a
         # trailing axis of 3, same values up to rounding)
-        d2 = (rel[..., 0:1] - kp[:, 0]).square_()
-        d2 += (rel[..., 1:2] - kp[:, 1]).square_()
-        d2 += (rel[..., 2:3] - kp[:, 2]).square_()
+        d2 = None
+        for i in range(3):
+            s_i = torch.cat([s_pts[:, i], shadow]).index_select(0, flat)
+            rel = s_i.view(neighb_inds.shape) - q_pts[:, i : i + 1]  # (Nq, H)
+            t = (rel.unsqueeze(-1) - kp[:, i]).square_()
+            d2 = t if d2 is None else d2.add_(t)
         w = d2.sqrt_().mul_(-1.0 / self.extent).add_(1.0).clamp_(min=0.0)
         return w.transpose(1, 2)
 
     def forward(self, q_pts, s_pts, neighb_inds, x):
+        if not (_tracked(x) or _tracked(self.weights)):
+            return self._forward_blocks(q_pts, s_pts, neighb_inds, x)
         w = self.influence(q_pts, s_pts, neighb_inds)
-        x = torch.cat([x, torch.zeros_like(x[:1])], dim=0)
-        nx = x[neighb_inds]  # (Nq, H, C_in)
+        nx = gather_rows(x, neighb_inds)  # (Nq, H, C_in)
         wf = torch.matmul(w, nx)  # (Nq, K, C_in)
         out = wf.reshape(len(wf), -1) @ self.weights.reshape(-1, self.weights.shape[2])
         n_valid = (nx.sum(dim=-1) > 0).sum(dim=-1).clamp(min=1)
         return out / n_valid.unsqueeze(1).to(out.dtype)
+
+    @torch.no_grad()
+    def _forward_blocks(self, q_pts, s_pts, neighb_inds, x):
+        """:meth:`forward` without autograd, the influences and the kernel sums computed
+        for blocks of queries of :data:`_BLOCK_ELEMENTS` (query, neighbour, kernel point)
+        entries in buffers allocated once, which stay in cache; the same operations on the
+        same values as in one block (``bmm`` multiplies each query's matrices on their
+        own; the tests compare both)."""
+        kp = self.kernel_points
+        Nq, H = neighb_inds.shape
+        K, C = len(kp), x.shape[1]
+        padded = torch.cat([x, torch.zeros_like(x[:1])], dim=0)
+        # neighbours with a positive feature sum: each row's sum, gathered
+        positive = (padded.sum(dim=-1) > 0).index_select(0, neighb_inds.reshape(-1))
+        n_valid = positive.view(Nq, H).sum(dim=-1).clamp(min=1)
+        shadow = s_pts.new_full((1,), 1e6)
+        coords = [torch.cat([s_pts[:, i], shadow]) for i in range(3)]
+        wf = x.new_empty((Nq, K, C))
+        step = max(1, min(Nq, _BLOCK_ELEMENTS // max(1, H * K)))
+        d2_buf, t_buf = x.new_empty((step, K, H)), x.new_empty((step, K, H))
+        kp_cols = [kp[:, i].view(1, K, 1) for i in range(3)]
+        rel_buf, nx_buf = x.new_empty(step * H), x.new_empty((step * H, C))
+        for a in range(0, Nq, step):
+            flat = neighb_inds[a : a + step].reshape(-1)
+            m = len(flat) // max(H, 1)
+            d2, t, rel, nx = d2_buf[:m], t_buf[:m], rel_buf[: m * H], nx_buf[: m * H]
+            for i in range(3):  # as influence(): rel = neighbour - query, per coordinate
+                torch.index_select(coords[i], 0, flat, out=rel)
+                r = rel.view(m, H).sub_(q_pts[a : a + m, i : i + 1])
+                out = d2 if i == 0 else t
+                torch.sub(r.unsqueeze(1), kp_cols[i], out=out).square_()
+                if i:
+                    d2.add_(t)
+            w = d2.sqrt_().mul_(-1.0 / self.extent).add_(1.0).clamp_(min=0.0)
+            torch.index_select(padded, 0, flat, out=nx)
+            torch.matmul(w, nx.view(m, H, C), out=wf[a : a + m])
+        out = wf.reshape(Nq, -1) @ self.weights.reshape(-1, self.weights.shape[2])
+        return out / n_valid.unsqueeze(1).to(out.dtype)
+
+
+#: (query, neighbour, kernel point) entries per block of :meth:`KPConv._forward_blocks`.
+_BLOCK_ELEMENTS = 1 << 18
 
 
 class Unary(nn.Module):
@@ -166,8 +257,7 @@ class Unary(nn.Module):
         self.relu = relu
 
     def forward(self, x):
-        x = instance_norm(self.linear(x))
-        return F.leaky_relu(x, 0.1) if self.relu else x
+        return _norm_act(self.linear(x), self.relu)
 
 
 class EncoderBlock(nn.Module):
@@ -191,16 +281,17 @@ class EncoderBlock(nn.Module):
         else:
             q, s, nb = pts[self.layer], pts[self.layer], batch["neighbors"][self.layer]
         if self.kind == "simple":
-            return F.leaky_relu(instance_norm(self.conv(q, s, nb, x)), 0.1)
+            return _norm_act(self.conv(q, s, nb, x))
         h = self.down(x) if self.down is not None else x
-        h = F.leaky_relu(instance_norm(self.conv(q, s, nb, h)), 0.1)
+        h = _norm_act(self.conv(q, s, nb, h))
         h = self.up(h)
-        if self.kind == "strided":
-            padded = torch.cat([x, torch.zeros_like(x[:1])], dim=0)
-            x = padded[nb].max(dim=1).values
+        if self.kind == "strided":  # max pool over the pooling neighbourhood
+            x = gather_rows(x, nb).max(dim=1).values if _tracked(x) else _max_pool(x, nb)
         if self.shortcut is not None:
             x = self.shortcut(x)
-        return F.leaky_relu(h + x, 0.1)
+        if _tracked(h) or _tracked(x):
+            return F.leaky_relu(h + x, 0.1)
+        return F.leaky_relu(h.add_(x), 0.1, inplace=True)
 
 
 def _norm_over(x: torch.Tensor, dims, eps: float = 1e-5) -> torch.Tensor:
@@ -371,6 +462,7 @@ class Predator(nn.Module):
             first_subsampling_dl=a["first_subsampling_dl"],
             conv_radius=a["conv_radius"],
             neighbor_limits=a["neighbor_limits"],
+            nearest_upsamples=True,
         )
 
     def _gnn(self, coords0, coords1, x0, x1):
@@ -410,7 +502,7 @@ class Predator(nn.Module):
         for j, lin in enumerate(self.decoder):
             layer = NUM_LAYERS - 1 - j
             up = batch["upsamples"][layer - 1]
-            x = torch.cat([x, torch.zeros_like(x[:1])], dim=0)[up[:, 0]]
+            x = gather_rows(x, up[:, 0])
             x = lin(torch.cat([x, skips.pop()], dim=1))
         d = self.final_feats_dim
         feats = F.normalize(x[:, :d], p=2, dim=1)
