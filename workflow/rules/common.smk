@@ -90,6 +90,66 @@ def canonical(obj):
 PAIR_PARAMS = canonical({k: v for k, v in config["pairs"].items() if k != "overlaps"})
 
 
+# --- paths: the Snakefile's path grammar, one helper per kind of file -----------------------
+def raw_dir(survey):
+    return f"results/{survey}/raw"
+
+
+def cube_path(survey):
+    return f"results/{survey}/cube/pings.zarr"
+
+
+def submaps_manifest(survey):
+    return f"results/{survey}/submaps/manifest.parquet"
+
+
+def submaps_store(survey):
+    return f"results/{survey}/submaps/submaps.zarr"
+
+
+def pairs_dir(survey, split, overlap):
+    return f"results/{survey}/pairs/{split}/overlap~{overlap}"
+
+
+def pairs_file(survey, split, overlap):
+    return f"{pairs_dir(survey, split, overlap)}/pairs.parquet"
+
+
+def clouds_dir(survey, split, overlap):
+    return f"{pairs_dir(survey, split, overlap)}/clouds.zarr"
+
+
+def model_file(survey, method, name="checkpoint.pt"):
+    return f"results/{survey}/models/{method}/{name}"
+
+
+def descriptor_file(survey, descriptor_set, shard):
+    return f"results/{survey}/descriptors/{descriptor_set}/shard~{shard}.parquet"
+
+
+def shard_file(survey, method, shard):
+    return f"results/{survey}/predictions/{method}/shards/shard~{shard}.parquet"
+
+
+def predictions_file(survey, method, split, overlap):
+    return f"results/{survey}/predictions/{method}/{split}/overlap~{overlap}.parquet"
+
+
+def metrics_file(survey, method, split=None, overlap=None):
+    """One level's metrics, or (no split) the method's file of every level."""
+    if split is None:
+        return f"results/{survey}/metrics/{method}.parquet"
+    return f"results/{survey}/metrics/{method}/{split}/overlap~{overlap}.parquet"
+
+
+def table_file(survey, name):
+    return f"results/{survey}/tables/{name}"
+
+
+def figure_file(survey, figure, ext):
+    return f"results/{survey}/figures/{figure}.{ext}"
+
+
 # --- raw data and cube ---------------------------------------------------------------------
 DOTSON = config["survey"]["source"] == "dotson"
 
@@ -98,20 +158,20 @@ def submaps_inputs(wildcards):
     """The ping cube, or the released DotsonEast folder (already submaps)."""
     if DOTSON:
         return {"dotson": config["survey"]["dotson_root"]}
-    return {"cube": f"results/{wildcards.survey}/cube/pings.zarr"}
+    return {"cube": cube_path(wildcards.survey)}
 
 
 def trajectory_inputs(wildcards):
     """The cube (the vehicle's track), or the submaps' manifest where there is no cube."""
     if DOTSON:
-        return {"manifest": f"results/{wildcards.survey}/submaps/manifest.parquet"}
-    return {"cube": f"results/{wildcards.survey}/cube/pings.zarr"}
+        return {"manifest": submaps_manifest(wildcards.survey)}
+    return {"cube": cube_path(wildcards.survey)}
 
 
 def raw_inputs(wildcards):
     """The simulator's folder, or the user's raw files."""
     if config["survey"]["source"] == "simulator":
-        return {"raw": f"results/{wildcards.survey}/raw"}
+        return {"raw": raw_dir(wildcards.survey)}
     from mbesreg.survey_files import resolve_files
 
     return {"raw": [str(f) for f in resolve_files(config["survey"]).files]}
@@ -139,10 +199,6 @@ def shard_layout(survey):
     return [[(*levels[k], a, b) for k, a, b in shard_blocks(sizes, i, size)] for i in range(n)]
 
 
-def shard_file(survey, method, shard):
-    return f"results/{survey}/predictions/{method}/shards/shard~{shard}.parquet"
-
-
 def prediction_shards(survey, method, split, overlap):
     """The shard files holding one (method, split, level)'s pairs."""
     return [
@@ -157,14 +213,21 @@ def shard_blocks_of(wildcards):
     return shard_layout(wildcards.survey)[int(wildcards.shard)]
 
 
+def shard_pairs(survey, blocks):
+    """The pairs tables and clouds one shard reads, in the order of its blocks."""
+    return {
+        "pairs": [pairs_file(survey, s, r) for s, r, _, _ in blocks],
+        "clouds": [clouds_dir(survey, s, r) for s, r, _, _ in blocks],
+    }
+
+
 def model_of(method):
-    return f"results/{SURVEY}/models/{method}/checkpoint.pt"
+    return model_file(SURVEY, method)
 
 
 def _pairs_at(survey, split, levels):
-    base = f"results/{survey}/pairs/{split}"
-    return [f"{base}/overlap~{r}/pairs.parquet" for r in levels], [
-        f"{base}/overlap~{r}/clouds.zarr" for r in levels
+    return [pairs_file(survey, split, r) for r in levels], [
+        clouds_dir(survey, split, r) for r in levels
     ]
 
 
@@ -173,8 +236,8 @@ def train_inputs(wildcards):
     vp, vc = _pairs_at(wildcards.survey, "val", PAIR_LEVELS.get("val", []))
     inputs = {"val_pairs": vp, "val_clouds": vc}
     if config["training"]["augment"] == "fresh":
-        inputs["train_submaps"] = f"results/{wildcards.survey}/submaps/manifest.parquet"
-        inputs["train_store"] = f"results/{wildcards.survey}/submaps/submaps.zarr"
+        inputs["train_submaps"] = submaps_manifest(wildcards.survey)
+        inputs["train_store"] = submaps_store(wildcards.survey)
     else:
         tp, tc = _pairs_at(wildcards.survey, "train", PAIR_LEVELS.get("train", []))
         inputs.update({"train_pairs": tp, "train_clouds": tc})
@@ -204,11 +267,7 @@ def weights_sha256_of(wildcards):
 def predict_inputs(wildcards):
     """The pairs folders one shard reads (in the order of its blocks), and the model."""
     blocks = shard_blocks_of(wildcards)
-    base = f"results/{wildcards.survey}/pairs"
-    inputs = {
-        "pairs": [f"{base}/{s}/overlap~{r}/pairs.parquet" for s, r, _, _ in blocks],
-        "clouds": [f"{base}/{s}/overlap~{r}/clouds.zarr" for s, r, _, _ in blocks],
-    }
+    inputs = shard_pairs(wildcards.survey, blocks)
     if wildcards.method in LEARNED:
         inputs["model"] = model_of(wildcards.method)
     stage_models = [model_of(m) for m in stage_methods(config, wildcards.method) if m in LEARNED]
@@ -217,8 +276,7 @@ def predict_inputs(wildcards):
     coarse = reused_coarse(config, wildcards.method)
     if coarse:  # a two_stage method reads its coarse method's own predictions
         inputs["coarse_predictions"] = [
-            f"results/{wildcards.survey}/predictions/{coarse}/{s}/overlap~{r}.parquet"
-            for s, r, _, _ in blocks
+            predictions_file(wildcards.survey, coarse, s, r) for s, r, _, _ in blocks
         ]
     if wildcards.method in DESCRIPTOR_SET_OF:  # its model's descriptors of these pairs
         inputs["descriptors"] = descriptor_file(
@@ -227,21 +285,13 @@ def predict_inputs(wildcards):
     return inputs
 
 
-def descriptor_file(survey, descriptor_set, shard):
-    return f"results/{survey}/descriptors/{descriptor_set}/shard~{shard}.parquet"
-
-
 def descriptors_inputs(wildcards):
     """The pairs folders of one shard (as its prediction jobs read them) and the
     checkpoint of the descriptor set's model."""
-    blocks = shard_blocks_of(wildcards)
-    base = f"results/{wildcards.survey}/pairs"
     spec = DESCRIPTOR_SETS[wildcards.descriptor_set]
-    return {
-        "pairs": [f"{base}/{s}/overlap~{r}/pairs.parquet" for s, r, _, _ in blocks],
-        "clouds": [f"{base}/{s}/overlap~{r}/clouds.zarr" for s, r, _, _ in blocks],
-        "model": model_of(spec["model_method"]),
-    }
+    inputs = shard_pairs(wildcards.survey, shard_blocks_of(wildcards))
+    inputs["model"] = model_of(spec["model_method"])
+    return inputs
 
 
 def descriptors_spec(wildcards):
@@ -289,15 +339,14 @@ def metric_entries(method, survey=None):
     out = []
     for s in EVAL_SPLITS:
         for r in OVERLAPS:
-            base = f"results/{survey}/pairs/{s}/overlap~{r}"
             out.append(
                 {
                     "split": s,
                     "overlap": r,
-                    "pairs": f"{base}/pairs.parquet",
-                    "clouds": f"{base}/clouds.zarr",
-                    "predictions": f"results/{survey}/predictions/{method}/{s}/overlap~{r}.parquet",
-                    "metrics": f"results/{survey}/metrics/{method}/{s}/overlap~{r}.parquet",
+                    "pairs": pairs_file(survey, s, r),
+                    "clouds": clouds_dir(survey, s, r),
+                    "predictions": predictions_file(survey, method, s, r),
+                    "metrics": metrics_file(survey, method, s, r),
                 }
             )
     return out
@@ -319,7 +368,7 @@ def prediction_entries(wildcards):
         e["external"] = files[(e["split"], e["overlap"])]
         e["external_format"] = fmt
         if fmt == "authors":
-            e["manifest"] = f"results/{wildcards.survey}/submaps/manifest.parquet"
+            e["manifest"] = submaps_manifest(wildcards.survey)
     return entries
 
 
@@ -414,7 +463,7 @@ def example_pair_methods(wildcards):
         out[m] = {
             "adapter": spec["adapter"],
             "params": method_params(config, m),
-            "predictions": f"results/{SURVEY}/predictions/{m}/{EXAMPLE['split']}/overlap~{r}.parquet",
+            "predictions": predictions_file(SURVEY, m, EXAMPLE["split"], r),
             "model": model_of(m) if m in LEARNED else None,
         }
     return out
@@ -422,11 +471,10 @@ def example_pair_methods(wildcards):
 
 def example_pair_inputs(wildcards):
     r = f"{EXAMPLE['overlap']:.1f}"
-    base = f"results/{wildcards.survey}/pairs/{EXAMPLE['split']}/overlap~{r}"
     methods = example_pair_methods(wildcards)
     inputs = {
-        "pairs": f"{base}/pairs.parquet",
-        "clouds": f"{base}/clouds.zarr",
+        "pairs": pairs_file(wildcards.survey, EXAMPLE["split"], r),
+        "clouds": clouds_dir(wildcards.survey, EXAMPLE["split"], r),
         "predictions": [v["predictions"] for v in methods.values()],
     }
     models = [v["model"] for v in methods.values() if v["model"]]
@@ -448,22 +496,22 @@ FIGURES = [
 # --- targets ---------------------------------------------------------------------------------
 def all_method_metrics(wildcards=None):
     """The one-file-per-method metrics (every level of the method)."""
-    return [f"results/{SURVEY}/metrics/{m}.parquet" for m in METHODS]
+    return [metrics_file(SURVEY, m) for m in METHODS]
 
 
 def final_outputs():
     return [
         *all_method_metrics(),
-        *[f"results/{SURVEY}/tables/summary.{ext}" for ext in ("csv", "md", "tex")],
-        f"results/{SURVEY}/tables/comparisons.csv",
-        *[f"results/{SURVEY}/figures/{f}.{ext}" for f in FIGURES for ext in ("png", "pdf")],
+        *[table_file(SURVEY, f"summary.{ext}") for ext in ("csv", "md", "tex")],
+        table_file(SURVEY, "comparisons.csv"),
+        *[figure_file(SURVEY, f, ext) for f in FIGURES for ext in ("png", "pdf")],
     ]
 
 
 def trained_models():
     """The checkpoints (and their provenance) of the learned methods trained here."""
     return [
-        f"results/{SURVEY}/models/{m}/{name}"
+        model_file(SURVEY, m, name)
         for m in TRAINED
         for name in ("checkpoint.pt", "provenance.json")
     ]
@@ -472,7 +520,7 @@ def trained_models():
 def training_data():
     """What training reads: the submaps and the validation pairs (and the train split's
     pair files when training.augment is fixed)."""
-    out = [f"results/{SURVEY}/submaps/manifest.parquet"]
+    out = [submaps_manifest(SURVEY)]
     splits = ["val"] if config["training"]["augment"] == "fresh" else ["train", "val"]
     for s in splits:
         for files in _pairs_at(SURVEY, s, PAIR_LEVELS.get(s, [])):
