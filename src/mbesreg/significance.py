@@ -66,7 +66,7 @@ def plot_significance(
     the pooled rows (:func:`mbesreg.tables.select_terrain`); ``methods`` fixes the order
     (default: order of first appearance).
     """
-    from .figures import _pick_split
+    from .figures._common import pick_split
     from .tables import select_terrain
 
     df = comparisons if isinstance(comparisons, pd.DataFrame) else read_comparisons(comparisons)
@@ -74,7 +74,7 @@ def plot_significance(
         raise ValueError(
             f"metric {metric!r} is not in the comparisons ({sorted(set(df['metric']))})"
         )
-    split = _pick_split(df, split)
+    split = pick_split(df, split)
     df = select_terrain(df[(df["split"] == split) & (df["metric"] == metric)], terrain)
     present = list(dict.fromkeys([*df["method_a"], *df["method_b"]]))
     order = [m for m in methods if m in present] if methods is not None else present
