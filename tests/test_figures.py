@@ -269,17 +269,9 @@ def test_split_selection(summary):
 
 def test_summary_figures_show_the_pooled_terrain(summary):
     # per-terrain copies whose values differ: the figures draw the pooled rows by default
-    two = pd.concat(
-        [
-            summary,
-            *(
-                summary.assign(terrain=t, success_rate=0.0, success_rate_ci_low=0.0,
-                               success_rate_ci_high=0.2)  # fmt: skip
-                for t in ("rocky", "sandy")
-            ),
-        ],
-        ignore_index=True,
-    )
+    worse = {"success_rate": 0.0, "success_rate_ci_low": 0.0, "success_rate_ci_high": 0.2}
+    parts = [summary.assign(terrain=t, **worse) for t in ("rocky", "sandy")]
+    two = pd.concat([summary, *parts], ignore_index=True)
     fig = figures.plot_consistency(two)
     assert fig.get_suptitle().endswith("(test split, pooled over 2 terrains)")
     succ = next(line for line in fig.axes[2].get_lines() if line.get_label() == "GICP")

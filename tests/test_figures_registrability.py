@@ -42,7 +42,7 @@ def test_quantile_bins_by_hand():
     np.testing.assert_allclose(bins.median, [2e-4, 5.5e-3])
     assert bins.n_unbinned == 2  # 0 and NaN
     np.testing.assert_array_equal(
-        bin_index(np.array(REG + [1.0, 5e-5]), bins.edges), [-1, 0, 0, 0, 1, 1, 1, 1, -1, -1, -1]
+        bin_index(np.array([*REG, 1.0, 5e-5]), bins.edges), [-1, 0, 0, 0, 1, 1, 1, 1, -1, -1, -1]
     )
     # tied values merge edges: fewer bins
     tied = figures.registrability_bins([1.0, 1.0, 1.0, 1.0, 2.0], n_bins=4)
@@ -58,6 +58,7 @@ def test_quantile_bins_by_hand():
 
 def test_recall_per_bin_by_hand():
     bins, table = figures.recall_by_registrability(_metrics(), _pairs(), n_bins=2)
+    assert bins.n_bins == 2
     assert list(table.columns) == list(RECALL_BY_BIN_COLUMNS)
     assert table[["method", "bin"]].values.tolist() == [
         ["gicp", 0], ["gicp", 1], ["gt", 0], ["gt", 1], ["lonely", 0], ["lonely", 1]

@@ -93,7 +93,8 @@ def test_dag_dry_run(config, tmp_path):
     assert jobs.get("import_predictions", 0) == n_external
     assert jobs["summary"] == 1
     assert jobs["comparisons"] == 1
-    assert jobs["summary_figure"] == 3
+    assert jobs["summary_figure"] == 4  # consistency, transformation, correspondence, recall
+    assert jobs["registrability_figure"] == 1
     assert jobs["significance_figure"] == 1
     assert jobs["example_pair_figure"] == 1
     assert jobs["trajectory_figure"] == 1
@@ -170,8 +171,8 @@ def test_tiny_run_outputs(tiny_run):
         assert prov["train_pairs"] == [
             "results/tiny-sim/submaps|train|levels 0.4,0.6,0.8,1.0|fresh draw per epoch"
         ]
-    for f in ("consistency", "transformation", "correspondence", "example_pair", "trajectory",
-              "significance"):  # fmt: skip
+    for f in ("consistency", "transformation", "correspondence", "recall", "registrability",
+              "example_pair", "trajectory", "significance"):  # fmt: skip
         for ext in ("png", "pdf"):
             path = res / "figures" / f"{f}.{ext}"
             assert path.is_file() and path.stat().st_size > 10_000, path
@@ -281,7 +282,8 @@ def test_changing_one_method_reruns_only_that_method(tiny_run):
     assert jobs["metrics"] == 1
     assert jobs["summary"] == 1
     assert jobs["comparisons"] == 1
-    assert jobs["summary_figure"] == 3
+    assert jobs["summary_figure"] == 4
+    assert jobs["registrability_figure"] == 1  # the changed method's metrics feed it
     assert jobs["significance_figure"] == 1
     assert jobs["example_pair_figure"] == 1
     for rule in ("simulate_survey", "build_cube", "submaps", "pairs", "train_model",

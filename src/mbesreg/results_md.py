@@ -46,8 +46,10 @@ __all__ = [
 #: The run's figures linked from the page, in order: (file stem, caption).
 FIGURES: tuple[tuple[str, str], ...] = (
     ("transformation", "Recall, RRE and RTE against effective overlap"),
+    ("recall", "Recall of every method per level and terrain, with its 95 % interval"),
     ("consistency", "Consistency error, predicted overlap and success rate"),
     ("correspondence", "Feature match recall of the feature-based methods"),
+    ("registrability", "Recall against the registrability of the pairs"),
     ("significance", "Paired tests: which method recalls significantly more pairs than which"),
     ("example_pair", "One pair: each method's prediction and consistency-error map"),
     ("trajectory", "The survey track"),

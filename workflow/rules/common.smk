@@ -55,6 +55,12 @@ EXTERNAL = external_methods(config)
 # the descriptor sets: methods of one model whose prediction jobs share its descriptors
 DESCRIPTOR_SETS = descriptor_sets(config)
 DESCRIPTOR_SET_OF = {m: d for d, spec in DESCRIPTOR_SETS.items() for m in spec["methods"]}
+# each method's adapter, which gives its family in the figures (mbesreg.figures)
+METHOD_ADAPTERS = {m: spec["adapter"] for m, spec in config["methods"].items()}
+# the figures of results/{survey}/figures/: those drawn from the summary table alone
+# (summary_figure), then the others (a rule each)
+SUMMARY_FIGURES = ["consistency", "transformation", "correspondence", "recall"]
+FIGURES = [*SUMMARY_FIGURES, "registrability", "significance", "example_pair", "trajectory"]
 
 
 def one_of(names):
@@ -66,16 +72,7 @@ wildcard_constraints:
     survey=re.escape(SURVEY),
     split="train|val|test",
     overlap=r"0\.[2468]|1\.0",
-    figure="|".join(
-        [
-            "consistency",
-            "transformation",
-            "correspondence",
-            "example_pair",
-            "trajectory",
-            "significance",
-        ]
-    ),
+    figure=one_of(FIGURES),
     method="|".join(re.escape(m) for m in METHODS),
     descriptor_set="|".join(re.escape(d) for d in DESCRIPTOR_SETS) or "^$",
     shard=r"\d+",
@@ -435,14 +432,12 @@ def example_pair_inputs(wildcards):
     return inputs
 
 
-FIGURES = [
-    "consistency",
-    "transformation",
-    "correspondence",
-    "example_pair",
-    "trajectory",
-    "significance",
-]
+def registrability_inputs(wildcards):
+    """Every method's per-pair metrics and the pairs files of the figure's split."""
+    return {
+        "metrics": [f"results/{wildcards.survey}/metrics/{m}.parquet" for m in METHODS],
+        "pairs": _pairs_at(wildcards.survey, EVAL_SPLITS[-1], OVERLAPS)[0],
+    }
 
 
 # --- targets ---------------------------------------------------------------------------------

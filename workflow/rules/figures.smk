@@ -14,14 +14,40 @@ rule summary_figure:
     benchmark:
         "results/{survey}/benchmarks/summary_figure/{figure}.tsv"
     wildcard_constraints:
-        figure="consistency|transformation|correspondence",
+        figure=one_of(SUMMARY_FIGURES),
     conda:
         "../../envs/mbesreg.yaml"
     params:
         methods=METHODS,
+        adapters=METHOD_ADAPTERS,
         split=EVAL_SPLITS[-1],
     script:
         "../scripts/summary_figure.py"
+
+
+rule registrability_figure:
+    input:
+        unpack(registrability_inputs),
+    output:
+        png=report(
+            "results/{survey}/figures/registrability.png",
+            caption="../report/registrability.rst",
+            category="Figures",
+            labels={"figure": "registrability"},
+        ),
+        pdf="results/{survey}/figures/registrability.pdf",
+    log:
+        "logs/registrability_figure/{survey}.log",
+    benchmark:
+        "results/{survey}/benchmarks/registrability_figure.tsv"
+    conda:
+        "../../envs/mbesreg.yaml"
+    params:
+        methods=METHODS,
+        adapters=METHOD_ADAPTERS,
+        split=EVAL_SPLITS[-1],
+    script:
+        "../scripts/registrability_figure.py"
 
 
 rule significance_figure:

@@ -1,4 +1,4 @@
-"""Shim: one of the paper's summary figures (mbesreg.figures.write_<figure>_figure)."""
+"""Shim: one of the summary figures (mbesreg.figures.write_<figure>_figure)."""
 
 from typing import TYPE_CHECKING
 
@@ -18,6 +18,7 @@ def main():
         snakemake.output.pdf,
         split=snakemake.params.split,
         methods=snakemake.params.methods,
+        adapters=snakemake.params.adapters,
     )
 
 
