@@ -142,3 +142,22 @@ def write_dotson_release(cube_path, root) -> int:
                  ping_id_end=p0 + 100, beam_id_start=0, beam_id_end=400, start_filename=77,
                  start_id_in_file=p0, end_filename=77, end_id_in_file=p0 + 100)  # fmt: skip
     return i + 1
+
+
+def assert_written_twice_identically(write, tmp_path: Path, min_png: int = 5000) -> None:
+    """``write(png, pdf)`` twice (a figure's writer): non-trivial PNG and PDF files with
+    identical bytes and no dates or matplotlib version in the PDF."""
+    out = []
+    for run in ("a", "b"):
+        png, pdf = tmp_path / run / "fig.png", tmp_path / run / "fig.pdf"
+        png.parent.mkdir(parents=True, exist_ok=True)
+        write(png, pdf)
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert pdf.read_bytes()[:5] == b"%PDF-"
+        assert png.stat().st_size > min_png
+        assert pdf.stat().st_size > 3000
+        out.append((png.read_bytes(), pdf.read_bytes()))
+    assert out[0][0] == out[1][0], "PNG differs between renders"
+    assert out[0][1] == out[1][1], "PDF differs between renders"
+    assert b"CreationDate" not in out[0][1]
+    assert b"Matplotlib" not in out[0][1]

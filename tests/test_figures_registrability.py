@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
+from support import assert_written_twice_identically
 
 from mbesreg import figures
 from mbesreg.figures.registrability import RECALL_BY_BIN_COLUMNS, bin_index
@@ -102,7 +103,7 @@ def test_registrability_figure_panels():
     # log10 distance, GICP first of the panel's two lines
     spacing = np.log10(5.5e-3 / 2e-4)
     np.testing.assert_allclose(line.get_xdata(), np.array([2e-4, 5.5e-3]) * 10 ** (-0.1 * spacing))
-    assert "2 without a positive registrability not shown" in fig.get_suptitle()
+    assert fig.get_suptitle().endswith("\n2 pairs without a positive registrability not shown")
     assert "test split, 9 pairs" in fig.get_suptitle()
 
 
@@ -127,14 +128,13 @@ def test_registrability_figure_from_files(tmp_path):
     m, p = figures.read_registrability_inputs(metrics, pairs, "test")
     assert len(p) == 9 and set(m["split"]) == {"test"}
     assert m["method"].tolist()[:9] == ["gicp"] * 9
-    out = []
-    for run in ("a", "b"):
-        png, pdf = tmp_path / run / "r.png", tmp_path / run / "r.pdf"
-        png.parent.mkdir()
-        figures.write_registrability_figure(metrics, pairs, png, pdf, split="test", n_bins=2)
-        assert png.stat().st_size > 10_000 and pdf.read_bytes()[:5] == b"%PDF-"
-        out.append((png.read_bytes(), pdf.read_bytes()))
-    assert out[0] == out[1]
+    assert_written_twice_identically(
+        lambda png, pdf: figures.write_registrability_figure(
+            metrics, pairs, png, pdf, split="test", n_bins=2
+        ),
+        tmp_path,
+        min_png=10_000,
+    )
 
 
 def test_registrability_inputs_name_the_bad_file(tmp_path):

@@ -151,7 +151,10 @@ def plot_recall(
     which = "all pairs" if column == "recall_all" else "successful pairs"
     with plotstyle.rc_context():
         fig = Figure(
-            figsize=(1.6 + ncols * (0.62 * n_l + 0.3) + 0.8, 0.8 + nrows * (0.36 * n_m + 0.7)),
+            figsize=(
+                max(5.0, 2.4 + ncols * (0.62 * n_l + 0.3)),
+                0.9 + nrows * (0.36 * n_m + 0.7),
+            ),
             layout="constrained",
         )
         axes = fig.subplots(nrows, ncols, squeeze=False)
@@ -190,7 +193,7 @@ def plot_recall(
         cb = fig.colorbar(image, ax=axes.ravel()[: len(mats)].tolist(), shrink=0.6)
         cb.set_label(f"Recall of {which} (%)")
         fig.suptitle(
-            f"Registration recall of {which}, {first.split} split: value [95 % interval] in %"
+            f"Registration recall of {which}, {first.split} split\nvalue [95 % interval] in %"
         )
     return fig
 

@@ -239,7 +239,7 @@ def plot_registrability(
     logs = np.log10(bins.median)
     spacing = float(np.min(np.diff(logs))) if bins.n_bins > 1 else 0.5
     with plotstyle.rc_context():
-        fig = Figure(figsize=(5.6 * ncols, 2.9 * nrows + 0.6), layout="constrained")
+        fig = Figure(figsize=(max(5.6 * ncols, 8.0), 2.9 * nrows + 0.8), layout="constrained")
         axes = fig.subplots(nrows, ncols, squeeze=False, sharex=True, sharey=True)
         for k, ax in enumerate(axes.ravel()):
             if k >= max(len(groups), 1):
@@ -276,13 +276,13 @@ def plot_registrability(
         splits = list(dict.fromkeys(metrics["split"])) if "split" in metrics.columns else []
         where = f"{', '.join(splits)} split, " if splits else ""
         unbinned = (
-            f"; {bins.n_unbinned} without a positive registrability not shown"
+            f"\n{bins.n_unbinned} pairs without a positive registrability not shown"
             if bins.n_unbinned
             else ""
         )
         fig.suptitle(
-            f"Recall against registrability ({where}{len(pairs)} pairs, levels and terrains "
-            f"pooled, {bins.n_bins} quantile bins{unbinned})"
+            f"Recall against registrability\n({where}{len(pairs)} pairs, levels and terrains "
+            f"pooled, {bins.n_bins} quantile bins){unbinned}"
         )
     return fig
 
