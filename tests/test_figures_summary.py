@@ -338,6 +338,8 @@ def test_recall_heatmap_prints_each_cell(terrain_summary, tmp_path):
         if ax.images
     ][:1]
     assert cell(bare, 0, 1) == "75"  # no interval to print
+    with pytest.raises(ValueError, match=r"none of the methods \['icp'\] in split test"):
+        figures.plot_recall(terrain_summary, methods=["icp"])
     with pytest.raises(ValueError, match="no column recall"):
         figures.plot_recall(terrain_summary.drop(columns=["recall"]), column="recall")
     assert_written_twice_identically(

@@ -84,17 +84,19 @@ def recall_matrices(
     split, else ``test``; ``methods`` fixes which methods and their order within a family;
     ``adapters`` maps a method to its adapter (its family). Every matrix has the rows and
     levels of the whole split, so the panels line up. Raises ValueError naming the file
-    when ``column`` is missing; without its ``_ci_low`` / ``_ci_high`` columns the
-    intervals are NaN.
+    when ``column`` is missing or no method is left; without its ``_ci_low`` /
+    ``_ci_high`` columns the intervals are NaN.
     """
     from ..tables import ALL_TERRAINS
 
-    df, _ = summary_frame(summary, [column])
+    df, source = summary_frame(summary, [column])
     split = pick_split(df, split)
     df = df[df["split"] == split]
     if "terrain" not in df.columns:
         df = df.assign(terrain=ALL_TERRAINS)
     rows = _row_order(method_order(df, methods), adapters)
+    if not rows:
+        raise ValueError(f"{source}: none of the methods {list(methods or [])} in split {split}")
     adapters = adapters or {}
     families = tuple(method_family(m, adapters.get(m)) for m in rows)
     levels = np.array(sorted(set(df["effective_overlap"].astype(float)), reverse=True))
