@@ -5,10 +5,12 @@ from __future__ import annotations
 import dataclasses
 import subprocess
 import sys
+from collections import Counter
 
+import pandas as pd
 import pytest
 import yaml
-from support import ROOT
+from support import REAL_MBES, ROOT
 
 from mbesreg.config import (
     ConfigError,
@@ -18,14 +20,16 @@ from mbesreg.config import (
     pair_splits,
     validate_schema,
 )
-from mbesreg.pairs import PairConfig
+from mbesreg.pairs import PairConfig, pair_index
 from mbesreg.simulate.presets import PRESETS
 from mbesreg.simulate.sonar import SonarConfig
 from mbesreg.simulate.terrain import TerrainConfig
 from mbesreg.simulate.vehicle import VehicleConfig
+from mbesreg.submaps import n_submaps_for
 
 DEFAULT = ROOT / "config" / "config.yaml"
 TINY = ROOT / "config" / "tiny.yaml"
+STANDARD = ROOT / "config" / "standard.yaml"
 
 
 def _raw(path=DEFAULT):
@@ -262,3 +266,44 @@ def test_external_methods_need_their_prediction_files(tmp_path, monkeypatch):
     raw["methods"]["gicp"]["predictions"] = "p/{split}/{overlap}.csv"
     with pytest.raises(ConfigError, match=r"methods\.gicp\.predictions: only adapter external"):
         check_config(validate_schema(raw))
+
+
+def test_standard_config_has_30_pairs_per_level_on_every_seafloor():
+    # the submaps of its blocks laid out as the submaps stage lays them (blocks in name
+    # order, ceil((n_pings - 99) / 20) submaps each, starts 20 pings apart), then the pairs
+    raw = _raw(STANDARD)
+    blocks = raw["simulator"]["blocks"]
+    terrain_of = {name: b["terrain"] for name, b in blocks.items()}
+    assert set(terrain_of.values()) == {"glacial", *PRESETS, "bag"}
+    rows, first_ping = [], 0
+    for name in sorted(blocks):
+        for k in range(n_submaps_for(blocks[name]["n_pings"])):
+            rows.append({"submap_id": len(rows), "split": "test", "block": name,
+                         "ping_start": first_ping + 20 * k})  # fmt: skip
+        first_ping += blocks[name]["n_pings"]
+    manifest = pd.DataFrame(rows)
+    levels = load_config(DEFAULT)["pairs"]["overlaps"]
+    assert raw.get("pairs", {}).get("overlaps", levels) == levels == [0.2, 0.4, 0.6, 0.8, 1.0]
+    total = 0
+    for r in levels:
+        pairs = pair_index(manifest, "test", r)
+        per_terrain = Counter(terrain_of[manifest["block"][src]] for _, src, _ in pairs)
+        assert len(per_terrain) == 6 and min(per_terrain.values()) >= 30, (r, per_terrain)
+        total += len(pairs)
+    assert total == 960
+    # every method of the paper, and ours
+    paper = {"null", "gt", "icp_p2p", "icp_p2plane", "gicp", "fpfh", "fcgf", "dgr",
+             "predator", "bathynn"}  # fmt: skip
+    ours = {"gicp_small", "fpfh_4dof", "fcgf_4dof", "predator_4dof", "bathynn_4dof",
+            "heightnet"}  # fmt: skip
+    assert paper | ours <= set(raw["methods"])
+
+
+def test_standard_config_is_valid_where_the_bag_is():
+    bag = REAL_MBES / "NAVO_JD211_2m_UTM.bag"
+    if not bag.is_file():
+        pytest.skip(f"real MBES file not found: {bag} (set MBESREG_REAL_MBES)")
+    cfg = load_config(STANDARD, overrides={"simulator": {"bag_path": str(bag)}})
+    assert cfg["survey"]["name"] == "standard-sim"
+    with pytest.raises(ConfigError, match=r"standard\.yaml: .*bag_path: .*nowhere\.bag: no such"):
+        load_config(STANDARD, overrides={"simulator": {"bag_path": "nowhere.bag"}})

@@ -111,13 +111,16 @@ def schema_keys(schema: dict) -> tuple[set[str], set[str]]:
 
 def config_keys(config: dict, prefix: str = "") -> tuple[set[str], set[str]]:
     """``(every key path, the leaf paths)`` of a config file: a mapping's keys are paths
-    (an empty one has no leaves), what is under ``methods`` is method names."""
+    (an empty one has no leaves), what is under ``methods`` is method names, a block's
+    ``vehicle`` holds keys of ``simulator.vehicle``."""
     paths, leaves = set(), set()
     for k, v in config.items():
         path = prefix + (_named(str(k)) if prefix == "simulator.blocks." else str(k))
         paths.add(path)
         if isinstance(v, dict) and path != "methods":
-            sub_paths, sub_leaves = config_keys(v, path + ".")
+            block_vehicle = prefix.startswith("simulator.blocks.") and k == "vehicle"
+            sub_paths, sub_leaves = config_keys(v, "simulator.vehicle." if block_vehicle
+                                                else path + ".")  # fmt: skip
             paths |= sub_paths
             leaves |= sub_leaves
         else:

@@ -344,11 +344,17 @@ def _check_simulator_blocks(config: dict) -> None:
             raise ConfigError(f"config key simulator.blocks.{name}: {e}") from None
         if b.get("n_pings", 0) > 0:
             by_split.setdefault(split, []).append((name, int(b["n_pings"])))
-        if (b.get("terrain") or sim.get("terrain")) == "bag" and not sim.get("bag_path"):
-            raise ConfigError(
-                f"config key simulator.bag_path: block {name} is surveyed over terrain bag, "
-                "which needs the BAG file"
-            )
+        if (b.get("terrain") or sim.get("terrain")) == "bag":
+            if not sim.get("bag_path"):
+                raise ConfigError(
+                    f"config key simulator.bag_path: block {name} is surveyed over terrain "
+                    "bag, which needs the BAG file"
+                )
+            if not Path(sim["bag_path"]).is_file():
+                raise ConfigError(
+                    f"config key simulator.bag_path: {sim['bag_path']}: no such file (block "
+                    f"{name} is surveyed over it; paths are relative to the working directory)"
+                )
     if not by_split:
         raise ConfigError("config key simulator.blocks: no block has pings")
     need = set(pair_splits(config))

@@ -483,7 +483,7 @@ def example_pair_inputs(wildcards):
 def registrability_inputs(wildcards):
     """Every method's per-pair metrics and the pairs files of the figure's split."""
     return {
-        "metrics": [f"results/{wildcards.survey}/metrics/{m}.parquet" for m in METHODS],
+        "metrics": [metrics_file(wildcards.survey, m) for m in METHODS],
         "pairs": _pairs_at(wildcards.survey, EVAL_SPLITS[-1], OVERLAPS)[0],
     }
 
