@@ -3,7 +3,8 @@
 #   make test       install if needed, then the whole test suite (prints the 20 slowest tests)
 #   make test-fast  install if needed, then the tests not marked slow (a few minutes on 2 cores)
 #   make test-install  `pip install .` (not editable) into a fresh venv, then the CLI from it
-#   make benchmark  install if needed, then the default benchmark (snakemake --cores 2)
+#   make benchmark  install if needed, then the default benchmark (snakemake --cores 2), then
+#                   its recall table with intervals
 #   make bench      install if needed, then the performance benchmarks under benchmarks/
 #   make models     install if needed, then retrain the model zoo (models/) from scratch
 #   make lint       ruff, snakefmt --check, snakemake --lint and the import contract (lint-imports)
@@ -77,6 +78,7 @@ test-slurm: install
 
 benchmark: install
 	$(BIN)/snakemake --cores $(CORES)
+	$(BIN)/mbesreg results-md --results results/dotson-sim --tables recall_all
 
 bench: install
 	$(BIN)/python benchmarks/run_all.py

@@ -291,3 +291,19 @@ def test_a_bad_summary_is_a_clear_error_and_keeps_the_old_page(tmp_path, capsys,
     assert rc == 2
     assert f"{run / 'tables' / 'summary.csv'}: {message}" in err
     assert out.read_text() == "old page\n"
+
+
+def test_tables_option_prints_only_the_asked_tables(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    _write_run(tmp_path, _summary())
+    assert main(["results-md", "--results", "results/demo-sim", "--tables", "recall_all"]) == 0
+    text = capsys.readouterr().out
+    first, body = text.split("\n", 1)
+    assert "`mbesreg results-md --results results/demo-sim --tables recall_all`" in first
+    # the page's head and its first table, nothing after it (no per-method table, no figures)
+    whole = EXPECTED_BODY.format(summary="results/demo-sim/tables/summary.csv", figure="")
+    assert (
+        body == whole[: whole.index("## Registration recall over the successful")].rstrip() + "\n"
+    )
+    assert main(["results-md", "--results", "results/demo-sim", "--tables", "recall_al"]) == 2
+    assert "no headline table recall_al (one of: recall_all, recall," in capsys.readouterr().err

@@ -386,6 +386,9 @@ def _add_results_md(p: argparse.ArgumentParser) -> None:
     p.add_argument("--split", default="test", help="the split shown (default: %(default)s)")
     p.add_argument("--figures", type=Path, default=None, metavar="DIR",
                    help="folder of the figures to link (default: <results>/figures)")  # fmt: skip
+    p.add_argument("--tables", default=None, metavar="COLUMNS",
+                   help="only these per-level tables, by summary column, comma-separated "
+                        "(e.g. recall_all); default: the whole page")  # fmt: skip
 
 
 def _run_results_md(args: argparse.Namespace) -> int:
@@ -396,14 +399,17 @@ def _run_results_md(args: argparse.Namespace) -> int:
         command += f" --split {args.split}"
     if args.figures is not None:
         command += f" --figures {args.figures.as_posix()}"
+    columns = None if args.tables is None else [c for c in args.tables.split(",") if c]
+    if columns is not None:
+        command += f" --tables {','.join(columns)}"
     if args.out is None:
         text = results_markdown(args.results, split=args.split, figures=args.figures,
-                                command=command)  # fmt: skip
+                                command=command, columns=columns)  # fmt: skip
         print(text, end="")
         return 0
     command += f" --out {args.out.as_posix()}"
     write_results_markdown(args.results, args.out, split=args.split, figures=args.figures,
-                           command=command)  # fmt: skip
+                           command=command, columns=columns)  # fmt: skip
     print(f"{args.out}: results of {args.results} ({args.split} split)")
     return 0
 

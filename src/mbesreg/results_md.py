@@ -215,14 +215,18 @@ def _read(summary_path: Path, split: str) -> pd.DataFrame:
     return rows.reset_index(drop=True)
 
 
-def _section(df: pd.DataFrame, level: str) -> list[str]:
+def _section(df: pd.DataFrame, level: str, columns: Sequence[str] | None = None) -> list[str]:
     out = []
     for h in HEADLINE:
+        if columns is not None and h.column not in columns:
+            continue
         table = level_table(
             df, h.column, scale=h.scale, fmt=h.fmt, only_with_values=h.only_with_values
         )
         if table:
             out += [f"{level} {h.title}", "", h.note, "", table]
+    if columns is not None:
+        return out
     note = "Recall over all pairs; RRE and RTE over the recalled pairs; runtime over all pairs."
     return [*out, f"{level} Per method over all levels", "", note, "", overall_table(df)]
 
@@ -238,6 +242,7 @@ def results_markdown(
     figures: str | Path | None = None,
     base: str | Path = ".",
     command: str | None = None,
+    columns: Sequence[str] | None = None,
 ) -> str:
     """The results page of one run, as Markdown text (ends with a newline).
 
@@ -248,10 +253,20 @@ def results_markdown(
             figure of :data:`FIGURES` found there as ``<stem>.png`` is linked, in that order.
         base: the folder the page will be in; figure links are relative to it.
         command: the command line recorded in the page's first line (default: none).
+        columns: only the per-level tables of these :data:`HEADLINE` columns (in that
+            table's order), without the per-method table and the figures (default: the
+            whole page).
 
     Raises:
-        ResultsPageError: no summary table, a column missing, no row of ``split``.
+        ResultsPageError: no summary table, a column missing, no row of ``split``, a
+            column that is not a headline column.
     """
+    known = [h.column for h in HEADLINE]
+    unknown = [c for c in columns or () if c not in known]
+    if unknown:
+        raise ResultsPageError(
+            f"no headline table {', '.join(unknown)} (one of: {', '.join(known)})"
+        )
     results = Path(results)
     summary_path = results / "tables" / "summary.csv"
     df = _read(summary_path, split)
@@ -280,10 +295,12 @@ def results_markdown(
     if "terrain" in df.columns:
         for terrain in dict.fromkeys(df["terrain"]):
             out += [f"## Terrain `{terrain}`", ""]
-            out += _section(df[df["terrain"] == terrain].reset_index(drop=True), "###")
+            out += _section(df[df["terrain"] == terrain].reset_index(drop=True), "###", columns)
     else:
-        out += _section(df, "##")
+        out += _section(df, "##", columns)
     found = [(stem, cap) for stem, cap in FIGURES if (fig_dir / f"{stem}.png").is_file()]
+    if columns is not None:
+        found = []
     if found:
         out += ["## Figures", ""]
         for stem, caption in found:
@@ -298,13 +315,15 @@ def write_results_markdown(
     split: str = "test",
     figures: str | Path | None = None,
     command: str | None = None,
+    columns: Sequence[str] | None = None,
 ) -> str:
     """Write :func:`results_markdown` to ``out`` (atomically; links relative to its folder).
 
     Returns the text. Nothing is written when the page cannot be made.
     """
     out = Path(out)
-    text = results_markdown(results, split=split, figures=figures, base=out.parent, command=command)
+    text = results_markdown(results, split=split, figures=figures, base=out.parent,
+                            command=command, columns=columns)  # fmt: skip
     with atomic_file(out) as tmp:
         Path(tmp).write_text(text, encoding="utf-8", newline="\n")
     return text
