@@ -6,10 +6,12 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pandas as pd
 import pytest
 
 from mbesreg.cli import main
+from mbesreg.metrics.intervals import wilson_interval
 from mbesreg.results_md import level_table, results_markdown
 from mbesreg.tables import summary_table_columns
 
@@ -217,6 +219,11 @@ def test_intervals_and_terrain_when_the_summary_has_them(tmp_path):
     text = results_markdown(run, base=tmp_path)
 
     assert "A value in brackets is the interval the summary table gives for it" in text
+    # several terrains: the per-terrain recall over all levels needs the per-pair files
+    assert (
+        "## Recall over all levels, per terrain (%)\n\nNeeds the run's per-pair metrics: no "
+        in text
+    )
     head_p, head_b = "## Terrain `procedural`\n", "## Terrain `bag`\n"
     assert text.index(head_p) < text.index(head_b)
     procedural = text[text.index(head_p) : text.index(head_b)]
@@ -307,3 +314,28 @@ def test_tables_option_prints_only_the_asked_tables(tmp_path, monkeypatch, capsy
     )
     assert main(["results-md", "--results", "results/demo-sim", "--tables", "recall_al"]) == 2
     assert "no headline table recall_al (one of: recall_all, recall," in capsys.readouterr().err
+
+
+def test_per_terrain_recall_over_all_levels_from_the_runs_files(tmp_path):
+    df = pd.concat([_summary().assign(terrain=t) for t in ("sand", "plain")])
+    run = _write_run(tmp_path, df)
+    ids = {"sand": ["test-0.2-0", "test-1.0-0"], "plain": ["test-0.2-1", "test-1.0-1"]}
+    d = run / "pairs" / "test" / "overlap~0.2"
+    d.mkdir(parents=True)
+    pd.DataFrame({"pair_id": [*ids["sand"], *ids["plain"]], "src_submap": [0, 0, 10, 10],
+                  "block": ["test-sand"] * 2 + ["test-plain"] * 2}
+                 ).to_parquet(d / "pairs.parquet")  # fmt: skip
+    (run / "metrics").mkdir()
+    for method, hits in (("fpfh_4dof", [1, 1, 1, 0]), ("null", [0, 0, 0, 0])):
+        pd.DataFrame({"pair_id": [*ids["sand"], *ids["plain"]], "split": "test",
+                      "terrain": ["sand", "sand", "plain", "plain"], "success": True,
+                      "recalled": np.array(hits, bool)}
+                     ).to_parquet(run / "metrics" / f"{method}.parquet")  # fmt: skip
+    text = results_markdown(run, base=tmp_path)
+    # each terrain's two pairs start at one submap: one cluster, so Wilson's interval
+    w2 = [f"{100 * v:.1f}" for v in wilson_interval(2, 2)]
+    w1 = [f"{100 * v:.1f}" for v in wilson_interval(1, 2)]
+    assert (
+        "| method | sand (2) | plain (2) | all (4) |\n|---|---:|---:|---:|\n"
+        f"| `fpfh_4dof` | 100.0 [{w2[0]}, {w2[1]}] | 50.0 [{w1[0]}, {w1[1]}] |"
+    ) in text

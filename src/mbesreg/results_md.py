@@ -14,7 +14,9 @@ Two optional parts of the summary are used where present:
 * **intervals**: for a column ``c``, the columns ``c_ci_low`` and ``c_ci_high`` make each
   cell ``value [low, high]`` (the value alone where both bounds are missing);
 * **terrain**: a ``terrain`` key column splits the page into one section per terrain, in
-  the order of the table's rows.
+  the order of the table's rows; with several terrains the page opens with each method's
+  recall over all levels per terrain and pooled (:mod:`mbesreg.terrain_recall`, from the
+  run's per-pair metrics and pairs tables).
 
 Without them the page has one section and plain values.
 """
@@ -31,6 +33,7 @@ import pandas as pd
 
 from ._atomic import atomic_file
 from .tables import read_summary
+from .terrain_recall import ALL, TerrainRecallError, terrain_recall
 
 __all__ = [
     "FIGURES",
@@ -231,6 +234,35 @@ def _section(df: pd.DataFrame, level: str, columns: Sequence[str] | None = None)
     return [*out, f"{level} Per method over all levels", "", note, "", overall_table(df)]
 
 
+def _terrain_section(results: Path, split: str, df: pd.DataFrame) -> list[str]:
+    """Recall over all levels per terrain and pooled (:mod:`mbesreg.terrain_recall`), where
+    the summary holds several terrains; nothing for one terrain."""
+    if "terrain" not in df.columns or len({t for t in df["terrain"] if t != ALL}) < 2:
+        return []
+    head = "## Recall over all levels, per terrain (%)"
+    if not (results / "metrics").is_dir():
+        return [head, "", f"Needs the run's per-pair metrics: no folder {results / 'metrics'}.", ""]
+    try:
+        tr = terrain_recall(results, _methods(df), split=split)
+    except TerrainRecallError as e:
+        raise ResultsPageError(str(e)) from e
+    terrains = list(dict.fromkeys(tr["terrain"]))
+    n_of = tr.drop_duplicates("terrain").set_index("terrain")["n_pairs"]
+    header = ["method", *(f"{t} ({n_of[t]})" for t in terrains)]
+    body = []
+    for method, rows in tr.groupby("method", sort=False):
+        by = rows.set_index("terrain")
+        body.append(
+            [f"`{method}`", *(_cell(by.loc[t], "recall_all", 100.0, "{:.1f}") for t in terrains)]
+        )
+    note = (
+        "Pairs recalled over all levels, over all pairs (a failed pair counts as a miss), "
+        "with the 95 % interval of a cluster bootstrap over blocks of neighbouring source "
+        "submaps (never narrower than Wilson's); in brackets in the header, the pairs."
+    )
+    return [head, "", note, "", _markdown_table(header, body)]
+
+
 def _link(target: Path, base: Path) -> str:
     return Path(os.path.relpath(target, base)).as_posix()
 
@@ -292,6 +324,8 @@ def results_markdown(
             "(its `_ci_low` and `_ci_high` columns).",
             "",
         ]
+    if columns is None:
+        out += _terrain_section(results, split, df)
     if "terrain" in df.columns:
         for terrain in dict.fromkeys(df["terrain"]):
             out += [f"## Terrain `{terrain}`", ""]
