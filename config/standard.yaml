@@ -45,8 +45,10 @@ benchmark:
 figures:
   example_pair: {split: test, overlap: 0.6, index: 7}
 
-# The methods and parameters of config/config.yaml (its comments explain them), less the
-# two-stage methods on DGR and BathyNN (below their coarse stages' recall there).
+# The methods and parameters of config/config.yaml (its comments explain them), with one
+# two-stage method: GICP after the 4-DoF coarse stage with the best recall (Predator's).
+# The others (on FPFH, FCGF, DGR, BathyNN) change their coarse stage's recall little in the
+# default run and cost ~0.6 CPU-s a pair each; add them here to measure them.
 methods:
   "null": {adapter: "null"}
   gt: {adapter: gt}
@@ -99,6 +101,4 @@ methods:
     weights: models/heightnet-cpu.pt
     weights_sha256: 5b72b6763443c73e90c8ddbdf744f080c4eef65fd0bcb4ed804672bcec19cf65
     profile: cpu
-  fpfh_4dof_gicp: {adapter: two_stage, params: {coarse: fpfh_4dof, fine: gicp_small}}
-  fcgf_4dof_gicp: {adapter: two_stage, params: {coarse: fcgf_4dof, fine: gicp_small}}
   predator_4dof_gicp: {adapter: two_stage, params: {coarse: predator_4dof, fine: gicp_small}}
