@@ -18,6 +18,9 @@ Two optional parts of the summary are used where present:
   recall over all levels per terrain and pooled (:mod:`mbesreg.terrain_recall`, from the
   run's per-pair metrics and pairs tables).
 
+Where the run folder holds Snakemake's benchmark files (``<results>/benchmarks``), the page
+ends with what the run cost: CPU seconds per stage and per method (:mod:`mbesreg.run_cost`).
+
 Without them the page has one section and plain values.
 """
 
@@ -32,6 +35,7 @@ from pathlib import Path
 import pandas as pd
 
 from ._atomic import atomic_file
+from .run_cost import RunCostError, method_cost, read_job_costs, stage_cost
 from .tables import read_summary
 from .terrain_recall import ALL, TerrainRecallError, terrain_recall
 
@@ -263,6 +267,51 @@ def _terrain_section(results: Path, split: str, df: pd.DataFrame) -> list[str]:
     return [head, "", note, "", _markdown_table(header, body)]
 
 
+def _cost_section(results: Path, df: pd.DataFrame) -> list[str]:
+    """CPU and summed wall seconds per stage and per method (:mod:`mbesreg.run_cost`), where
+    the run has benchmark files; nothing otherwise."""
+    try:
+        jobs = read_job_costs(results)
+    except RunCostError as e:
+        raise ResultsPageError(str(e)) from e
+    if jobs.empty:
+        return []
+    total = float(jobs["cpu_s"].sum(min_count=1))
+    pooled = (
+        df[df["terrain"] == ALL] if "terrain" in df.columns and (df["terrain"] == ALL).any() else df
+    )
+    n_pairs = pooled.groupby("method")["n_pairs"].sum()
+    out = [
+        "## What this run cost",
+        "",
+        f"CPU seconds (user + system) of every job, from Snakemake's benchmark files "
+        f"(`{(results / 'benchmarks').as_posix()}`): {total:,.0f} s in all over "
+        f"{len(jobs)} jobs. Wall seconds are summed over a stage's jobs, which run side by "
+        "side on several cores: they are not the run's elapsed time.",
+        "",
+    ]
+    rows = [
+        [f"`{r.stage}`", str(r.jobs), f"{r.cpu_s:,.0f}", f"{r.wall_s:,.0f}", f"{r.max_rss_mb:,.0f}"]
+        for r in stage_cost(jobs).itertuples()
+    ]
+    out += [_markdown_table(["stage", "jobs", "CPU (s)", "wall (s)", "max RSS (MB)"], rows)]
+    rows = []
+    for r in method_cost(jobs).itertuples():
+        n = int(n_pairs.get(r.unit, 0)) if r.stage == "predict_shard" else 0
+        per = f"{r.cpu_s / n:.2f}" if n and math.isfinite(r.cpu_s) else "–"
+        what = f"`{r.unit}`" if r.stage == "predict_shard" else f"descriptors `{r.unit}`"
+        rows.append([what, str(r.jobs), f"{r.cpu_s:,.0f}", per])
+    if rows:
+        out += [
+            "Per method: its prediction jobs (the worker, its start and the registrations), and "
+            "the descriptor jobs a model's methods share (computed once per pair; each method's "
+            "runtime column still charges it the descriptor seconds of its pairs).",
+            "",
+            _markdown_table(["prediction jobs of", "jobs", "CPU (s)", "CPU per pair (s)"], rows),
+        ]
+    return out
+
+
 def _link(target: Path, base: Path) -> str:
     return Path(os.path.relpath(target, base)).as_posix()
 
@@ -339,6 +388,8 @@ def results_markdown(
         out += ["## Figures", ""]
         for stem, caption in found:
             out += [f"![{caption}]({_link(fig_dir / f'{stem}.png', Path(base))})", ""]
+    if columns is None:
+        out += _cost_section(results, df)
     return "\n".join(out).rstrip("\n") + "\n"
 
 
