@@ -75,12 +75,21 @@ simulator:
   vehicle: {}
   sonar: {}
 
+# --- protocol: the survey's size ---------------------------------------------------------
+protocol:
+  # The survey's size relative to DotsonEast's (1: an AUV ~100 m up, a ~350 m swath). The
+  # protocol's lengths that a config leaves out (marked "x length_scale" below) and the
+  # classical methods' *_m parameters are the paper's times it; learned methods see the
+  # clouds divided by it (mbesreg.length_scale). `mbesreg info CUBE` suggests it for a
+  # survey: the median swath width over 350 m.
+  length_scale: 1.0
+
 # --- submaps (protocol section 2) ------------------------------------------------------------
 submaps:
-  # All beams of 100 consecutive pings, a new submap every 20 pings, voxelised at 1 m.
+  # All beams of 100 consecutive pings, a new submap every 20 pings, voxelised at 1 m
+  # (voxel_size_m, x length_scale).
   pings_per_submap: 100
   ping_step: 20
-  voxel_size_m: 1.0
 
 # --- pairs (protocol section 3) --------------------------------------------------------------
 pairs:
@@ -94,16 +103,14 @@ pairs:
   # Reject crop normals within arccos(forbidden_cos) = 25.8 deg of the along-track axis.
   forbidden_cos: 0.9
   enforce_forbidden_direction: true
-  # Source perturbation: yaw U[0, 10) deg, translation U[-40, 40] x U[-40, 40] x U[-2, 2] m.
+  # Source perturbation: yaw U[0, 10) deg, translation U[-40, 40] x U[-40, 40] x U[-2, 2] m
+  # (trans_max_m [40, 40, 2], x length_scale).
   rot_max_z_deg: 10.0
-  trans_max_m: [40.0, 40.0, 2.0]
-  # Jitter on both clouds: Gaussian sigma per axis (m), clipped.
-  jitter_sigma_m: [0.5, 0.5, 0.2]
-  jitter_clip_m: [2.5, 2.5, 1.0]
+  # Jitter on both clouds: Gaussian sigma per axis, clipped (jitter_sigma_m [0.5, 0.5, 0.2],
+  # jitter_clip_m [2.5, 2.5, 1.0], x length_scale).
   # Registrability of each pair (pairs.parquet, defined in docs/seafloors.md): from a height
-  # map of 2 m cells over the true overlap, smoothed by a 2 m Gaussian.
-  registrability_cell_m: 2.0
-  registrability_smoothing_m: 2.0
+  # map of 2 m cells over the true overlap, smoothed by a 2 m Gaussian
+  # (registrability_cell_m, registrability_smoothing_m, x length_scale).
 
 # --- running the methods ---------------------------------------------------------------------
 benchmark:
@@ -127,9 +134,9 @@ training:
   validation_overlaps: [0.4, 0.6, 0.8, 1.0]
 
 # --- metrics (protocol section 5) ------------------------------------------------------------
-metrics:
-  # Consistency grid cell size: twice the voxel size.
-  resolution_m: 2.0
+# Consistency grid cell size, twice the voxel size (resolution_m 2 m, x length_scale); the
+# thresholds' scale (distance_scale 1, x length_scale): recall's RTE < 10 m, IR/FMR's 2 m.
+metrics: {}
 
 # --- figures ---------------------------------------------------------------------------------
 figures:

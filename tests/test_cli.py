@@ -98,6 +98,11 @@ def test_ingest_npy_and_info(capsys, tmp_path, npy_files):
     assert "crs         EPSG:32712" in out
     assert "time        unknown" in out
     assert "EM2040-0085-L0.npy  6 pings  split=test" in out
+    # each ping's 6 valid beams span 5 m across: 5 / 350 = 0.0143 -> 0.014; no sonar height
+    assert (
+        "scale       protocol.length_scale: 0.014  (median swath 5.0 m / the paper's 350 m)\n"
+        in out
+    )
 
     rc, out, _ = run(capsys, "info", "--json", out_cube)
     assert rc == 0
@@ -105,6 +110,9 @@ def test_ingest_npy_and_info(capsys, tmp_path, npy_files):
     assert summary["pings"] == 10
     assert summary["valid_fraction"] == pytest.approx(0.75)
     assert summary["extent"]["z"] == [-601.0, -600.0]
+    assert summary["swath_m_median"] == 5.0 and summary["altitude_m_median"] is None
+    assert summary["length_scale"] == {"length_scale": 0.014, "from_swath": 0.014,
+                                       "from_altitude": None}  # fmt: skip
     assert [f["pings"] for f in summary["source_files"]] == [6, 4]
 
 
@@ -131,6 +139,8 @@ def test_ingest_real_xtf_auto_and_info(capsys, tmp_path):
     assert "valid       100.00 % (236288 of 236288 beams)" in out
     assert "time        2015-07-08T23:52:15.920+00:00 .. 2015-07-08T23:53:04.021+00:00" in out
     assert "(48.101 s)" in out
+    # the line's median swath, 38.6 m, over the paper's 350 m (config/real-r2sonic.yaml: 0.1)
+    assert "protocol.length_scale: 0.11  (median swath 38.6 m" in out
     z_line = next(line for line in out.splitlines() if line.startswith("z (m)"))
     z_lo, z_hi = (float(v) for v in z_line.split()[2:5:2])
     assert -11.5 < z_lo < -11.3

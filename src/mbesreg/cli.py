@@ -40,6 +40,7 @@ from . import __version__
 from ._cli_errors import CommandError
 from ._cli_interop import add_export_pairs, add_import_results, run_export_pairs, run_import_results
 from .io import FORMATS, FileInfo, PingBlock, Reader, ReaderError, detect_format
+from .length_scale import PAPER_ALTITUDE_M, PAPER_SWATH_M, suggest_length_scale, swath_statistics
 
 __all__ = ["COMMANDS", "Command", "CommandError", "build_parser", "main"]
 
@@ -201,7 +202,12 @@ def _summary(cube, chunk_pings: int | None = None) -> dict:
     lo = np.full(3, np.inf)
     hi = np.full(3, -np.inf)
     valid = 0
-    for _a, block in cube.iter_chunks(0, n, chunk_pings):
+    nav_z = cube.array("nav")[:, 2] if "nav" in cube.group else None
+    swaths, altitudes = [], []
+    for a, block in cube.iter_chunks(0, n, chunk_pings):
+        st = swath_statistics(block, None if nav_z is None else nav_z[a : a + len(block)])
+        swaths.append(st["swath_m"])
+        altitudes.append(st["altitude_m"])
         ok = np.isfinite(block).all(axis=-1)
         valid += int(ok.sum())
         if ok.any():
@@ -217,7 +223,12 @@ def _summary(cube, chunk_pings: int | None = None) -> dict:
         if t.size:
             t_lo, t_hi = min(t_lo, float(t.min())), max(t_hi, float(t.max()))
     has = valid > 0
+    swath = _nanmedian(swaths)
+    altitude = _nanmedian(altitudes)
     return {
+        "swath_m_median": swath,
+        "altitude_m_median": altitude,
+        "length_scale": suggest_length_scale(swath, altitude),
         "pings": n,
         "beams": nb,
         "valid_beams": valid,
@@ -228,6 +239,12 @@ def _summary(cube, chunk_pings: int | None = None) -> dict:
         },
         "time": [t_lo, t_hi] if np.isfinite(t_lo) else None,
     }
+
+
+def _nanmedian(parts: list) -> float | None:
+    x = np.concatenate(parts) if parts else np.empty(0)
+    x = x[np.isfinite(x)]
+    return float(np.median(x)) if x.size else None
 
 
 def _iso(t: float) -> str:
@@ -287,6 +304,15 @@ def _run_info(args: argparse.Namespace) -> int:
     else:
         a, b = s["time"]
         lines.append(f"time        {_iso(a)} .. {_iso(b)}  ({b - a:.3f} s)")
+    ls = s["length_scale"]
+    if ls["length_scale"] is None:
+        lines.append("scale       unknown (no ping with two valid beams)")
+    else:
+        alt = s["altitude_m_median"]
+        why = f"median swath {s['swath_m_median']:.1f} m / the paper's {PAPER_SWATH_M:.0f} m"
+        if alt is not None:
+            why += f"; altitude {alt:.1f} m / {PAPER_ALTITUDE_M:.0f} m gives {ls['from_altitude']}"
+        lines.append(f"scale       protocol.length_scale: {ls['length_scale']}  ({why})")
     lines.append(f"files       {len(files)}")
     for f in files:
         lines.append(

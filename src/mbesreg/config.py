@@ -15,17 +15,20 @@ from pathlib import Path
 
 import yaml
 
+from .length_scale import PROTOCOL_LENGTHS, scale_defaults, scaled_length
 from .methods import AdapterError, adapter_info, check_adapter_params, resolve_params
 from .submaps import n_submaps_for
 
 __all__ = [
     "SCHEMA_PATH",
     "ConfigError",
+    "apply_length_scale",
     "check_config",
     "evaluation_splits",
     "external_methods",
     "external_prediction_files",
     "learned_methods",
+    "length_scale",
     "load_config",
     "method_params",
     "model_checkpoint",
@@ -70,6 +73,73 @@ def validate_schema(config: dict) -> dict:
         where = ".".join(str(p) for p in e.absolute_path) or "(top level)"
         raise ConfigError(f"config key {where}: {e.message}")
     return config
+
+
+def length_scale(config: dict) -> float:
+    """``protocol.length_scale`` (1.0 where the config does not set it)."""
+    return float((config.get("protocol") or {}).get("length_scale", 1.0))
+
+
+def apply_length_scale(config: dict) -> dict:
+    """Fill in the lengths that ``protocol.length_scale`` derives (:mod:`mbesreg.length_scale`),
+    in place, before the schema fills its defaults; returns the config.
+
+    At a scale ``s != 1``: each of :data:`~mbesreg.length_scale.PROTOCOL_LENGTHS` that the
+    config does not give becomes the schema's default times ``s``; each method whose adapter
+    is not learned gets, in its ``params``, every ``_m`` default of its adapter that they do
+    not give, times ``s``; a ``two_stage`` method's stage that names an adapter (not a
+    configured method) gets them in ``<stage>_params``. Given values win. At ``s == 1``, or
+    with a scale that is not a positive number (the schema then reports it), nothing changes.
+    Methods whose adapter cannot be loaded are left for :func:`check_config` to report.
+    """
+    s = (config.get("protocol") or {}).get("length_scale", 1.0)
+    if isinstance(s, bool) or not isinstance(s, int | float) or s <= 0 or s == 1:
+        return config
+    props = _schema()["properties"]
+    for section, key in PROTOCOL_LENGTHS:
+        block = config.get(section)
+        if block is None:
+            block = config[section] = {}
+        if isinstance(block, dict) and key not in block:
+            default = props[section]["properties"][key]["default"]
+            block[key] = scaled_length(default, s)
+    from .methods import two_stage
+
+    for spec in (config.get("methods") or {}).values():
+        if not isinstance(spec, dict) or not isinstance(spec.get("adapter"), str):
+            continue
+        adapter = spec["adapter"]
+        params = spec.get("params")
+        if params is not None and not isinstance(params, dict):
+            continue
+        if adapter == "two_stage":
+            for stage in two_stage.STAGES:
+                name = (params or {}).get(stage)
+                if not isinstance(name, str) or name in config["methods"]:
+                    continue
+                extra = _scaled_defaults(name, (params or {}).get(f"{stage}_params"), s)
+                if extra:
+                    params = spec["params"] = dict(params or {})
+                    params[f"{stage}_params"] = {**(params.get(f"{stage}_params") or {}), **extra}
+            continue
+        extra = _scaled_defaults(adapter, params, s)
+        if extra:
+            spec["params"] = {**(params or {}), **extra}
+    return config
+
+
+def _scaled_defaults(adapter: str, given: dict | None, s: float) -> dict:
+    """The scaled ``_m`` defaults of a classical adapter that ``given`` lacks ({} for a
+    learned adapter or one that cannot be loaded)."""
+    from .methods import get_adapter
+
+    try:
+        if adapter_info(adapter).learned:
+            return {}
+        defaults = dict(getattr(get_adapter(adapter), "DEFAULTS", None) or {})
+    except (AdapterError, ValueError, ImportError):
+        return {}
+    return scale_defaults(defaults, given if isinstance(given, dict) else None, s)
 
 
 def method_params(config: dict, method: str) -> dict:
@@ -312,6 +382,7 @@ def check_config(config: dict) -> dict:
                     f"config key methods.{name}.features_from: must name a configured fcgf "
                     f"method (got {src!r})"
                 )
+    _check_scaled_stages(config)
     survey = config["survey"]
     if survey["source"] == "simulator":
         _check_simulator_blocks(config)
@@ -328,6 +399,44 @@ def check_config(config: dict) -> dict:
         if not survey.get("splits"):
             raise ConfigError("config key survey.splits: say which files form which split")
     return config
+
+
+def _check_scaled_stages(config: dict) -> None:
+    """At a length scale other than 1, a learned method runs with given weights and only as
+    a method of its own (the runner scales its clouds): a ``two_stage`` method may reuse a
+    learned coarse method's predictions but not run a learned stage inline."""
+    if length_scale(config) == 1.0:
+        return
+    from .methods import two_stage
+
+    methods = config["methods"]
+    for name, spec in methods.items():
+        if spec["adapter"] != "two_stage":
+            if adapter_info(spec["adapter"]).learned and not spec.get("weights"):
+                raise ConfigError(
+                    f"config key methods.{name}.weights: at protocol.length_scale "
+                    f"{length_scale(config)} a learned method runs with given weights (the "
+                    "zoo's, trained at the paper's scale); training at another scale is not "
+                    "supported"
+                )
+            continue
+        params = {**two_stage.DEFAULTS, **(spec.get("params") or {})}
+        reused = reused_coarse(config, name)
+        for stage in two_stage.STAGES:
+            target = params.get(stage)
+            adapter = methods[target]["adapter"] if target in methods else target
+            if target == reused or not isinstance(adapter, str):
+                continue
+            try:
+                learned = adapter_info(adapter).learned
+            except AdapterError:
+                continue  # reported by method_params
+            if learned:
+                raise ConfigError(
+                    f"config key methods.{name}.params.{stage}: the learned {target!r} cannot "
+                    f"run inline at protocol.length_scale {length_scale(config)}: make it the "
+                    "coarse stage with reuse_coarse, or a method of its own"
+                )
 
 
 def _check_simulator_blocks(config: dict) -> None:
@@ -390,7 +499,8 @@ def _check_simulator_blocks(config: dict) -> None:
 
 
 def load_config(path: str | Path, overrides: dict | None = None) -> dict:
-    """Read a YAML config, validate it (filling defaults) and check it."""
+    """Read a YAML config, fill the lengths its ``protocol.length_scale`` derives
+    (:func:`apply_length_scale`), validate it (filling defaults) and check it."""
     path = Path(path)
     try:
         raw = yaml.safe_load(path.read_text()) or {}
@@ -399,7 +509,7 @@ def load_config(path: str | Path, overrides: dict | None = None) -> dict:
     if overrides:
         raw = _merge(raw, overrides)
     try:
-        return check_config(validate_schema(raw))
+        return check_config(validate_schema(apply_length_scale(raw)))
     except ConfigError as e:
         raise ConfigError(f"{path}: {e}") from e
 

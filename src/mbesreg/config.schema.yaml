@@ -366,6 +366,23 @@ properties:
           max_incidence_deg: {type: number, exclusiveMinimum: 0, maximum: 90, default: 85.0}
           march_step_m: {type: number, exclusiveMinimum: 0, default: 0.5}
 
+  protocol:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      length_scale:
+        type: number
+        exclusiveMinimum: 0
+        default: 1.0
+        description: >
+          the survey's size relative to DotsonEast's (1 = the paper: ~100 m altitude, ~350 m
+          swath). Every length of the protocol that the config does not give (submaps'
+          voxel, pairs' translation, jitter and registrability lengths, metrics' resolution
+          and distance_scale) and every *_m default of a classical method's params is the
+          paper's times this; a learned method sees the clouds divided by it (the scale it
+          was trained at) and its translation is multiplied back (mbesreg.length_scale)
+
   submaps:
     type: object
     additionalProperties: false

@@ -61,6 +61,7 @@ import pyarrow.parquet as pq
 from tqdm.auto import tqdm
 
 from ._atomic import atomic_file, sha256_file
+from .length_scale import to_model_units
 from .methods import adapter_info, get_adapter, resolve_params
 from .methods.base import pair_seed
 from .pair_worker import PairWorker, failure_status, pair_tasks
@@ -336,12 +337,15 @@ def compute_descriptors(
     device: str = "cpu",
     progress: bool = True,
     desc: str = "",
+    length_scale: float = 1.0,
 ) -> list[DescriptorRecord]:
     """Compute the descriptors of every pair of ``blocks`` (as in
     :func:`mbesreg.predict.run_pairs`) with ``adapter``'s ``describe`` and the checkpoint
     ``model_path`` in one worker process, and write them as one cache file (atomically).
     A pair that raises, times out or crashes the worker is recorded with the status a
-    prediction would get (``error: ...``, ``timeout``)."""
+    prediction would get (``error: ...``, ``timeout``). ``length_scale``: the clouds are
+    divided by it first, as :func:`mbesreg.predict.run_pairs` does for a learned method
+    (the cached clouds' sha256 is of the divided clouds)."""
     info = adapter_info(adapter)
     p = descriptor_params(adapter, params)
     arrays = dict(get_adapter(adapter).DESCRIPTOR_ARRAYS)
@@ -352,7 +356,8 @@ def compute_descriptors(
     with worker:
         for data, j, pair_id in tqdm(tasks, desc=f"descriptors {set_name} {desc}".strip(),
                                      unit="pair", disable=not progress):  # fmt: skip
-            src, ref = np.asarray(data.src[j]), np.asarray(data.ref[j])
+            src = to_model_units(np.asarray(data.src[j]), length_scale)
+            ref = to_model_units(np.asarray(data.ref[j]), length_scale)
             seed = pair_seed(pair_id, adapter)
             task = (src, ref, None, seed, pair_id, None, seed)
             kind, payload, seconds = worker.run(task, pair_timeout_s)
@@ -371,5 +376,7 @@ def compute_descriptors(
         "arrays": arrays,
         "seed": "pair_seed(pair_id, adapter)",
     }
+    if length_scale != 1.0:
+        header["length_scale"] = float(length_scale)
     write_descriptors(records, out_path, header)
     return records

@@ -31,6 +31,7 @@ from tqdm.auto import tqdm
 
 from ._atomic import atomic_file
 from .descriptors import open_descriptors
+from .length_scale import to_model_units, to_survey_units
 from .methods import adapter_import_root, adapter_info, protocol_success, resolve_params
 from .methods.base import pair_seed
 from .pair_worker import PairWorker, failure_status, pair_tasks
@@ -201,6 +202,7 @@ def run_pairs(
     desc: str = "",
     stored_coarse: list[str | Path] | None = None,
     stored_descriptors: list[str | Path] | None = None,
+    length_scale: float = 1.0,
 ) -> pd.DataFrame:
     """Register every pair of ``blocks`` in one worker and write the rows (atomically).
 
@@ -219,12 +221,17 @@ def run_pairs(
     gets their status (``timeout``, ``error: ...``). A cache of another model, other
     parameters, other pairs or other clouds raises ``ValueError`` naming the file.
     Every pair's descriptor seed is ``pair_seed(pair_id, adapter)``, cached or not.
+    ``length_scale`` (``protocol.length_scale``): a learned adapter gets both clouds divided
+    by it and its ``T_ref_src_pred`` and ``inlier_rmse`` multiplied back
+    (:mod:`mbesreg.length_scale`); other adapters get the clouds as they are (their lengths
+    are scaled in their params).
     """
     try:
         info = adapter_info(adapter)
     except ValueError as e:
         raise ValueError(f"method {method!r}: {e}") from e
     params = resolve_params(adapter, params)
+    scale = float(length_scale) if info.learned else 1.0
     target = info.target
     if adapter_module:
         target = adapter_module if ":" in adapter_module else f"{adapter_module}:register"
@@ -250,8 +257,8 @@ def run_pairs(
                                  0.0))  # fmt: skip
                 continue
             pair_stored = {"coarse": stored[pair_id]} if stored is not None else {}
-            src = np.asarray(data.src[j])
-            ref = np.asarray(data.ref[j])
+            src = to_model_units(np.asarray(data.src[j]), scale)
+            ref = to_model_units(np.asarray(data.ref[j]), scale)
             extra_s, timeout_s = 0.0, pair_timeout_s
             if cache is not None:
                 rec = cache.record(pair_id, src, ref)
@@ -267,6 +274,10 @@ def run_pairs(
             kind, payload, seconds = worker.run(task, timeout_s)
             if kind == "ok":
                 res, dt = payload
+                if scale != 1.0:
+                    res.T_ref_src_pred = to_survey_units(res.T_ref_src_pred, scale)
+                    if res.inlier_rmse is not None:
+                        res.inlier_rmse = float(res.inlier_rmse) * scale
                 rows.append(_row(pair_id, method, adapter, threads, res.T_ref_src_pred,
                                  res.status, dt + extra_s, res, info.baseline))  # fmt: skip
             else:

@@ -15,10 +15,12 @@ sys.path.insert(0, str(Path(workflow.basedir) / "src"))
 
 from mbesreg.config import (
     SCHEMA_PATH,
+    apply_length_scale,
     check_config,
     external_methods,
     external_prediction_files,
     learned_methods,
+    length_scale,
     method_params,
     pair_splits,
     reused_coarse,
@@ -31,6 +33,9 @@ from mbesreg.pairs import count_pairs
 from mbesreg.predict import shard_blocks
 from mbesreg.survey_files import terrain_label
 
+# the lengths protocol.length_scale derives, where the config does not give them, then the
+# schema's defaults
+apply_length_scale(config)
 validate(config, schema=str(SCHEMA_PATH))  # src/mbesreg/config.schema.yaml
 # weights given relative to the repository (the model zoo, models/) also work from another
 # working directory (snakemake -d)
@@ -295,13 +300,14 @@ def descriptors_spec(wildcards):
     """Adapter, descriptor parameters and adapter code hash of a descriptor set (its
     model is an input)."""
     spec = DESCRIPTOR_SETS[wildcards.descriptor_set]
-    return canonical(
-        {
-            "adapter": spec["adapter"],
-            "params": spec["params"],
-            "code": adapter_source_hash(spec["adapter"]),
-        }
-    )
+    out = {
+        "adapter": spec["adapter"],
+        "params": spec["params"],
+        "code": adapter_source_hash(spec["adapter"]),
+    }
+    if length_scale(config) != 1.0:  # the model sees the clouds divided by it
+        out["length_scale"] = length_scale(config)
+    return canonical(out)
 
 
 def descriptors_gpu(wildcards):
@@ -319,6 +325,8 @@ def method_spec(wildcards):
     }
     if spec["adapter"] == "two_stage":  # the stages' adapter code too
         out["stages"] = [adapter_source_hash(params[s]["adapter"]) for s in ("coarse", "fine")]
+    if wildcards.method in LEARNED and length_scale(config) != 1.0:
+        out["length_scale"] = length_scale(config)  # the model sees the clouds divided by it
     return canonical(out)
 
 

@@ -28,6 +28,7 @@ def main():
         threads=snakemake.threads,
         pair_timeout_s=snakemake.params.pair_timeout_s,
         device=snakemake.params.device,
+        length_scale=spec.get("length_scale", 1.0),
     )
 
 

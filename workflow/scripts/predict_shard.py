@@ -30,6 +30,7 @@ def main():
         device=snakemake.params.device,
         stored_coarse=list(stored) if stored else None,
         stored_descriptors=[descriptors] if descriptors else None,
+        length_scale=spec.get("length_scale", 1.0),
     )
 
 
