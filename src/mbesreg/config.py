@@ -11,6 +11,7 @@ sizes the pipeline needs. Every error names the key and the problem.
 from __future__ import annotations
 
 import copy
+import itertools
 from pathlib import Path
 
 import yaml
@@ -384,6 +385,8 @@ def check_config(config: dict) -> dict:
                 )
     _check_scaled_stages(config)
     survey = config["survey"]
+    if survey["source"] != "files" and survey.get("ping_splits"):
+        raise ConfigError("config key survey.ping_splits: only for survey.source files")
     if survey["source"] == "simulator":
         _check_simulator_blocks(config)
     elif survey["source"] == "dotson":
@@ -396,9 +399,33 @@ def check_config(config: dict) -> dict:
     else:
         if not survey.get("files"):
             raise ConfigError("config key survey.files: source 'files' needs raw files")
-        if not survey.get("splits"):
-            raise ConfigError("config key survey.splits: say which files form which split")
+        if survey.get("ping_splits"):
+            _check_ping_splits(config)
+        elif not survey.get("splits"):
+            raise ConfigError(
+                "config key survey.splits: say which files form which split (or give "
+                "survey.ping_splits)"
+            )
     return config
+
+
+def _check_ping_splits(config: dict) -> None:
+    """Ping ranges non-empty, each at least one submap long, and those of different splits
+    at least one submap's length apart (no submap of one split overlaps another's)."""
+    need = int(config["submaps"]["pings_per_submap"])
+    ranges = sorted((a, b, name) for name, (a, b) in config["survey"]["ping_splits"].items())
+    for a, b, name in ranges:
+        if b - a < need:
+            raise ConfigError(
+                f"config key survey.ping_splits.{name}: [{a}, {b}) holds {b - a} pings, fewer "
+                f"than one submap ({need}, submaps.pings_per_submap)"
+            )
+    for (_, b, first), (a, _, second) in itertools.pairwise(ranges):
+        if a - b < need:
+            raise ConfigError(
+                f"config key survey.ping_splits.{second}: starts {a - b} pings after "
+                f"{first} ends; keep splits at least one submap ({need} pings) apart"
+            )
 
 
 def _check_scaled_stages(config: dict) -> None:

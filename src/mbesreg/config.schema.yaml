@@ -166,6 +166,24 @@ properties:
                   maxItems: 2
           val: *splitspec
           test: *splitspec
+      ping_splits:
+        type: object
+        additionalProperties: false
+        default: {}
+        description: >
+          split -> [first, end) range of the survey's pings (its files concatenated in name
+          order, end exclusive), to cut one line into train / val / test blocks; given, it
+          replaces the file-level splits (every file is read; pings outside the ranges
+          belong to no split). Ranges of different splits lie at least one submap's length
+          (submaps.pings_per_submap) apart
+        properties:
+          train: &pingrange
+            type: array
+            items: {type: integer, minimum: 0}
+            minItems: 2
+            maxItems: 2
+          val: *pingrange
+          test: *pingrange
       dotson_root:
         type: [string, "null"]
         default: null

@@ -103,12 +103,15 @@ def write_cube(
     progress: bool = True,
     extra_attrs: dict | None = None,
     tags_of_file: Callable[[Path], dict] | None = None,
+    ping_splits: dict[str, Sequence[int]] | None = None,
 ) -> Cube:
     """Read ``files`` (concatenated in the given order) with ``reader`` into a new cube.
 
     ``split_of_file`` maps each file to ``"train"``, ``"val"``, ``"test"`` or None;
     ``tags_of_file`` (optional) to extra entries of its ``source_files`` record (the
-    survey's ``block`` and ``terrain``). The
+    survey's ``block`` and ``terrain``). ``ping_splits`` (``{split: (first, end)}`` over
+    the concatenated pings, end exclusive) replaces the files' splits: each range is its
+    split, the other pings belong to none, and a file's record then carries no split. The
     cube is written to a temporary folder and renamed into place when complete, so a failure
     leaves no half-written output. Raises :class:`ReaderError` for unreadable input.
     """
@@ -161,7 +164,7 @@ def write_cube(
         sources = []
         bar = tqdm(total=len(files), desc=f"cube {survey}", unit="file", disable=not progress)
         for k, (f, info) in enumerate(zip(files, infos, strict=True)):
-            split_name = split_of_file(f)
+            split_name = None if ping_splits else split_of_file(f)
             if split_name is not None and split_name not in SPLIT_NAMES:
                 raise ValueError(f"{f}: unknown split {split_name!r}")
             code = SPLIT_NAMES.index(split_name) if split_name is not None else -1
@@ -185,6 +188,8 @@ def write_cube(
             )
             bar.update(1)
         bar.close()
+        if ping_splits:
+            _set_ping_splits(split, ping_splits, files)
         root.attrs.update(
             {
                 "survey": survey,
@@ -200,6 +205,24 @@ def write_cube(
             }
         )
     return open_cube(output)
+
+
+def _set_ping_splits(split, ping_splits: dict, files: Sequence[Path]) -> None:
+    """Each ``[first, end)`` range of ``ping_splits`` as its split, every other ping none;
+    a range past the last ping is a ValueError naming the files."""
+    n = split.shape[0]
+    codes = np.full(n, -1, dtype=np.int8)
+    for name, (a, b) in ping_splits.items():
+        if name not in SPLIT_NAMES:
+            raise ValueError(f"survey.ping_splits: unknown split {name!r}")
+        if not 0 <= a < b <= n:
+            where = ", ".join(f.name for f in files)
+            raise ValueError(
+                f"survey.ping_splits.{name}: pings [{a}, {b}) are not within the {n} pings of "
+                f"{where}"
+            )
+        codes[a:b] = SPLIT_NAMES.index(name)
+    split[:] = codes
 
 
 def _append(xyz, time, nav, file_index, ping_in_file, split, block: PingBlock, k, code, n_beams, f):

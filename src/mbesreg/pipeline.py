@@ -64,6 +64,7 @@ def build_cube(survey: dict, raw_dir: str | Path | None, output: str | Path):
         epsg=epsg,
         sonar=survey.get("sonar") or sf.sonar,
         extra_attrs={"survey_source": survey["source"], "reader": fmt},
+        ping_splits={k: tuple(v) for k, v in (survey.get("ping_splits") or {}).items()} or None,
     )
 
 

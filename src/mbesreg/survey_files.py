@@ -8,7 +8,9 @@ Two sources (``survey.source`` in the config):
   ``survey.splits`` is either ``"*"`` (every file) or a list of inclusive file-id ranges
   ``[[first, last], ...]``, the id being the number after the sonar name in Kongsberg-style
   names (``EM2040-0070-...`` is file 70), as in the DotsonEast split (train 12-76, test
-  77-84, val 85-95).
+  77-84, val 85-95). ``survey.ping_splits`` instead cuts the concatenated pings into
+  ranges (one line as train / val / test blocks): every file is read and has no split of
+  its own; the cube gives each ping its range's split.
 
 Files are concatenated in name order (protocol section 1). Each file also carries tags
 for the cube (:attr:`SurveyFiles.tags_of`): its ``block`` (the simulator's block; a user's
@@ -106,10 +108,14 @@ def resolve_files(survey: dict, raw_dir: str | Path | None = None) -> SurveyFile
             raise FileNotFoundError(f"{pat}: no raw file matches")
         found.extend(Path(m) for m in matches)
     files = sorted(set(found), key=lambda p: (p.name, str(p)))
+    label = terrain_label(survey)
+    if survey.get("ping_splits"):  # the splits are ping ranges: every file, no file split
+        split_of = {str(f): None for f in files}
+        return SurveyFiles(files=files, split_of=split_of,
+                           tags_of={str(f): {"terrain": label} for f in files})  # fmt: skip
     splits = survey.get("splits") or {}
     split_of = {str(f): split_by_file_id(f, splits) for f in files}
     if not any(split_of.values()):
         raise ValueError("no raw file falls in any split (check survey.splits)")
-    label = terrain_label(survey)
     tags_of = {f: {"block": s, "terrain": label} for f, s in split_of.items() if s}
     return SurveyFiles(files=files, split_of=split_of, tags_of=tags_of)
