@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import dataclasses
+import re
+
 import numpy as np
 import pytest
+import yaml
 from scipy.spatial.transform import Rotation
 
 from mbesreg.geometry import apply_transform, make_transform, rot_z, rotation_angle_deg
-from mbesreg.registration4dof import fit_4dof, ransac_4dof, yaw_deg_of
+from mbesreg.registration4dof import Ransac4DofParams, fit_4dof, ransac_4dof, yaw_deg_of
 
 T_TRUE = make_transform(rot_z(np.radians(7.3)), [12.5, -31.0, 1.25])
 
@@ -231,3 +235,82 @@ def test_ransac_4dof_edge_cases_and_validation():
         ransac_4dof(p, p, [0, 1], [0, 1], rng=0, confidence=1.5)
     with pytest.raises(ValueError, match=r"\(N, 3\)"):
         ransac_4dof(np.zeros((5, 2)), p, [0, 1], [0, 1], rng=0)
+
+
+def _documented(adapter: str) -> dict[str, str]:
+    """``{key: value}`` of an adapter's row in config/README.md (``key`` value pairs)."""
+    from support import ROOT
+
+    text = (ROOT / "config" / "README.md").read_text()
+    row = re.search(rf"^\| `{adapter}` \|.*$", text, re.M).group(0)
+    return dict(re.findall(r"`(\w+)` `?([\w.]+)`?", row))
+
+
+def test_params_defaults_are_the_documented_ones_and_fpfh_4dof_uses_them():
+    from mbesreg.methods import fpfh_4dof
+
+    documented = _documented("fpfh_4dof")
+    expected = {
+        "inlier_distance_m": 1.5,
+        "confidence": 0.999,
+        "max_iterations": 200000,
+        "refine_iterations": 10,
+        "checker_horizontal_m": 1.5,
+        "checker_vertical_m": 0.5,
+        "min_separation_m": 5.0,
+        "inlier_cell_m": 3.0,
+        "guided": True,
+        "partners_per_sample": 8,
+        "partner_candidates": 256,
+    }
+    p = Ransac4DofParams()
+    for key, value in expected.items():
+        assert getattr(p, key) == value, key
+        assert type(getattr(p, key)) is type(value), key
+        assert yaml.safe_load(documented[key]) == value, key
+        assert fpfh_4dof.DEFAULTS[key] == value, key
+    # the two settings no method configures
+    assert (p.batch_size, p.n_candidates) == (256, 64)
+    assert not {"batch_size", "n_candidates"} & set(fpfh_4dof.DEFAULTS)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        p.confidence = 0.5
+
+
+def test_heightnet_sets_its_own_tolerances_the_rest_are_the_defaults():
+    from mbesreg.learned.heightnet.params import POSE_DEFAULTS
+
+    documented = _documented("heightnet")
+    p = Ransac4DofParams.from_params(POSE_DEFAULTS)
+    own = {"inlier_distance_m": 2.0, "checker_horizontal_m": 2.0, "checker_vertical_m": 1.0,
+           "min_separation_m": 10.0, "inlier_cell_m": 4.0, "max_iterations": 100000,
+           "confidence": 0.999}  # fmt: skip
+    for key, value in own.items():
+        assert getattr(p, key) == value, key
+        assert yaml.safe_load(documented[key]) == value, key
+    rest = {f.name for f in dataclasses.fields(Ransac4DofParams)} - set(own)
+    assert {k: getattr(p, k) for k in rest} == {k: getattr(Ransac4DofParams(), k) for k in rest}
+
+
+def test_from_params_converts_types_and_ignores_other_keys():
+    p = Ransac4DofParams.from_params(
+        {"max_iterations": 500.0, "inlier_distance_m": 2, "guided": 0, "min_inliers": 6}
+    )
+    assert p == Ransac4DofParams(max_iterations=500, inlier_distance_m=2.0, guided=False)
+    assert type(p.max_iterations) is int and type(p.inlier_distance_m) is float
+
+
+def test_params_and_keyword_overrides_give_the_same_result():
+    rng = np.random.default_rng(4)
+    src, ref, cs, cr, _ = _putative(rng, 600, 0.3)
+    settings = Ransac4DofParams(inlier_distance_m=1.0, partner_candidates=0, n_candidates=8)
+    a = ransac_4dof(src, ref, cs, cr, settings, rng=5)
+    b = ransac_4dof(src, ref, cs, cr, rng=5, inlier_distance_m=1.0, partner_candidates=0,
+                    n_candidates=8)  # fmt: skip
+    c = ransac_4dof(src, ref, cs, cr, Ransac4DofParams(inlier_distance_m=1.0), rng=5,
+                    partner_candidates=0, n_candidates=8)  # fmt: skip
+    for x in (b, c):
+        np.testing.assert_array_equal(a[0], x[0])
+        np.testing.assert_array_equal(a[1], x[1])
+        assert a[2] == x[2]
+    with pytest.raises(TypeError):
+        ransac_4dof(src, ref, cs, cr, rng=5, inlier_distance=1.0)

@@ -25,13 +25,15 @@ the residuals keep the part the model cannot explain.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, fields, replace
+from typing import Any
 
 import numpy as np
 
 from .geometry import make_transform, rot_z
 
-__all__ = ["fit_4dof", "ransac_4dof", "yaw_deg_of"]
+__all__ = ["Ransac4DofParams", "fit_4dof", "ransac_4dof", "yaw_deg_of"]
 
 #: Most elements of the flattened (hypothesis x correspondence) arrays held at once.
 _FLAT = 1 << 21
@@ -124,18 +126,69 @@ def _expand(lo: np.ndarray, hi: np.ndarray):
 
 
 @dataclass(frozen=True)
-class _Settings:
-    d: float  # inlier distance (m)
-    tol_h: float  # checker: horizontal distances agree within (m)
-    tol_z: float  # checker: vertical differences agree within (m)
-    min_sep: float  # minimal sample: horizontal separation (m)
-    confidence: float
-    max_iterations: int
-    partners: int  # second correspondences per first (guided)
-    n_check: int  # window candidates checked per first (guided; 0 = all)
-    batch: int
-    n_keep: int  # candidates kept for exact rescoring (guided)
-    rounds: int  # refit / re-collect rounds
+class Ransac4DofParams:
+    """The settings of :func:`ransac_4dof` and their defaults (the one place they are set).
+
+    The methods that run it take their configuration keys of the same names from here
+    (``fpfh_4dof``'s table and the learned adapters' ``ransac_method: 4dof``); HeightNet's
+    pose stage sets its own values of some (:mod:`mbesreg.learned.heightnet.params`).
+
+    Attributes:
+        inlier_distance_m: inlier threshold d on the 3-D residual (m).
+        confidence: p of the adaptive bound, in [0, 1]; 1 runs ``max_iterations``.
+        max_iterations: cap on the minimal samples drawn.
+        checker_horizontal_m: checker, horizontal distances agree within this (m).
+        checker_vertical_m: checker, vertical differences agree within this (m).
+        min_separation_m: checker, least horizontal separation of a sample's two points (m).
+        inlier_cell_m: cell size of the spread score (m, reference frame; 0 = plain count).
+        guided: use the checker-guided sampler (:func:`ransac_4dof`).
+        partners_per_sample: second correspondences drawn per first one (guided).
+        partner_candidates: window candidates checked per first one (guided; 0 = all).
+        refine_iterations: refit / re-collect rounds of the local optimisation (0 = none).
+        batch_size: first draws per batch (guided) or samples / 4 per batch (plain), at most.
+        n_candidates: hypotheses kept for exact rescoring (guided).
+    """
+
+    inlier_distance_m: float = 1.5
+    confidence: float = 0.999
+    max_iterations: int = 200_000
+    checker_horizontal_m: float = 1.5
+    checker_vertical_m: float = 0.5
+    min_separation_m: float = 5.0
+    inlier_cell_m: float = 3.0
+    guided: bool = True
+    partners_per_sample: int = 8
+    partner_candidates: int = 256
+    refine_iterations: int = 10
+    batch_size: int = 256
+    n_candidates: int = 64
+
+    @classmethod
+    def from_params(cls, params: Mapping[str, Any]) -> Ransac4DofParams:
+        """The settings named in ``params`` (a method's parameter dict; other keys are
+        ignored), each converted to its field's type, the rest at their defaults."""
+        return cls(
+            **{f.name: type(f.default)(params[f.name]) for f in fields(cls) if f.name in params}
+        )
+
+    def _normalised(self) -> Ransac4DofParams:
+        """These settings as the samplers use them: typed, with negative window / batch /
+        round counts clipped to their least values."""
+        return Ransac4DofParams(
+            inlier_distance_m=float(self.inlier_distance_m),
+            confidence=float(self.confidence),
+            max_iterations=int(self.max_iterations),
+            checker_horizontal_m=float(self.checker_horizontal_m),
+            checker_vertical_m=float(self.checker_vertical_m),
+            min_separation_m=float(self.min_separation_m),
+            inlier_cell_m=float(self.inlier_cell_m),
+            guided=bool(self.guided),
+            partners_per_sample=int(self.partners_per_sample),
+            partner_candidates=max(0, int(self.partner_candidates)),
+            refine_iterations=max(0, int(self.refine_iterations)),
+            batch_size=max(1, int(self.batch_size)),
+            n_candidates=max(1, int(self.n_candidates)),
+        )
 
 
 class _Problem:
@@ -247,15 +300,17 @@ class _Best:
         self.T = None
         self.mask = None
 
-    def offer(self, prob: _Problem, yc, ys, t, s: _Settings) -> bool:
+    def offer(self, prob: _Problem, yc, ys, t, s: Ransac4DofParams) -> bool:
         """Exact-score hypotheses; the best of them, refined, replaces this if better."""
         if len(yc) == 0:
             return False
-        cells, counts, msac = prob.score(yc, ys, t, s.d)
+        cells, counts, msac = prob.score(yc, ys, t, s.inlier_distance_m)
         k = int(np.lexsort((msac, counts, cells))[-1])
         if (cells[k], counts[k], msac[k]) <= self.key:
             return False
-        T, key, mask = prob.refine(_transform(yc[k], ys[k], t[k]), s.d, s.rounds)
+        T, key, mask = prob.refine(
+            _transform(yc[k], ys[k], t[k]), s.inlier_distance_m, s.refine_iterations
+        )
         if key <= self.key:  # the refit can lose a few cells; then the sample ranks lower
             return False
         self.key, self.T, self.mask = key, T, mask
@@ -286,18 +341,19 @@ def _iterations_needed(p_sample: float, confidence: float) -> float:
     return math.log(1.0 - confidence) / math.log1p(-p_sample)
 
 
-def _partners(prob: _Problem, a: np.ndarray, s: _Settings, n_check: int, rng=None):
+def _partners(prob: _Problem, a: np.ndarray, s: Ransac4DofParams, n_check: int, rng=None):
     """Pairs (a, c) passing the 4-DoF checker, for each first correspondence in ``a``.
 
     The candidates of ``a`` are the correspondences of its vertical window
-    ``|tz_c - tz_a| <= tol_z`` (a slice of the sorted order); with ``n_check > 0`` a longer
-    window is thinned to ``n_check`` distinct candidates, every stride-th from a random start
-    (``rng``). Returns flat arrays ``(owner, c, eligible)`` grouped by owner: ``owner``
-    indexes ``a``, ``c`` is the partner (sorted order), ``eligible`` marks partners at least
-    ``min_sep`` away horizontally (usable for a minimal sample). Every pair returned passes
-    the vertical check and the horizontal one ``| |dxy_src| - |dxy_ref| | <= tol_h``.
+    ``|tz_c - tz_a| <= checker_vertical_m`` (a slice of the sorted order); with
+    ``n_check > 0`` a longer window is thinned to ``n_check`` distinct candidates, every
+    stride-th from a random start (``rng``). Returns flat arrays ``(owner, c, eligible)``
+    grouped by owner: ``owner`` indexes ``a``, ``c`` is the partner (sorted order),
+    ``eligible`` marks partners at least ``min_separation_m`` away horizontally (usable for
+    a minimal sample). Every pair returned passes the vertical check and the horizontal one
+    ``| |dxy_src| - |dxy_ref| | <= checker_horizontal_m``.
     """
-    lo, hi = prob.window(prob.tz[a], s.tol_z)
+    lo, hi = prob.window(prob.tz[a], s.checker_vertical_m)
     W = hi - lo
     L = np.minimum(W, n_check) if n_check > 0 else W
     i = np.arange(int(L.max()) if len(L) else 0)
@@ -317,13 +373,13 @@ def _partners(prob: _Problem, a: np.ndarray, s: _Settings, n_check: int, rng=Non
     dyr = h[3, c] - ha[3, :, None]
     dh_s = np.sqrt(dxs * dxs + dys * dys)
     dh_r = np.sqrt(dxr * dxr + dyr * dyr)
-    ok = valid & (np.abs(dh_s - dh_r) <= s.tol_h) & (c != a[:, None])
+    ok = valid & (np.abs(dh_s - dh_r) <= s.checker_horizontal_m) & (c != a[:, None])
     owner, col = np.nonzero(ok)  # row-major: grouped by owner
-    eligible = np.minimum(dh_s[owner, col], dh_r[owner, col]) >= s.min_sep
+    eligible = np.minimum(dh_s[owner, col], dh_r[owner, col]) >= s.min_separation_m
     return owner, c[owner, col], eligible
 
 
-def _guided_sample_probability(prob: _Problem, inliers: np.ndarray, s: _Settings) -> float:
+def _guided_sample_probability(prob: _Problem, inliers: np.ndarray, s: Ransac4DofParams) -> float:
     """P(one first draw yields an all-inlier sample), estimated on the best inlier set ``I``.
 
     ``I`` is thinned to one inlier per reference cell (clustered inlier sets, typical of wrong
@@ -331,7 +387,7 @@ def _guided_sample_probability(prob: _Problem, inliers: np.ndarray, s: _Settings
     correspondence is in ``I`` with probability ``|I| / n``; given one, ``a``, each of its
     ``min(m, |E(a)|)`` partners drawn from its checked partner list ``E(a)`` is in ``I`` with
     probability ``q_a = |E(a) & I| / |E(a)|`` (as if drawn with replacement: a lower bound).
-    ``|E(a)|`` is scaled by the thinning of ``a``'s window (``n_check``).
+    ``|E(a)|`` is scaled by the thinning of ``a``'s window (``partner_candidates``).
     """
     idx = np.flatnonzero(inliers)
     idx = idx[np.unique(prob.cell[idx], return_index=True)[1]]
@@ -344,10 +400,10 @@ def _guided_sample_probability(prob: _Problem, inliers: np.ndarray, s: _Settings
     owner, c = owner[eligible], c[eligible]
     n_e = np.bincount(owner, minlength=len(sub))
     q = np.bincount(owner[thinned[c]], minlength=len(sub)) / np.maximum(n_e, 1)
-    if s.n_check > 0:
-        lo, hi = prob.window(prob.tz[sub], s.tol_z)
-        n_e = np.floor(n_e * np.minimum(1.0, s.n_check / np.maximum(hi - lo, 1)))
-    p_a = 1.0 - (1.0 - q) ** np.minimum(s.partners, n_e)
+    if s.partner_candidates > 0:
+        lo, hi = prob.window(prob.tz[sub], s.checker_vertical_m)
+        n_e = np.floor(n_e * np.minimum(1.0, s.partner_candidates / np.maximum(hi - lo, 1)))
+    p_a = 1.0 - (1.0 - q) ** np.minimum(s.partners_per_sample, n_e)
     return float(len(idx) * p_a.mean() / prob.n)
 
 
@@ -356,21 +412,10 @@ def ransac_4dof(
     points_ref: np.ndarray,
     corr_src: np.ndarray,
     corr_ref: np.ndarray,
+    params: Ransac4DofParams | None = None,
     *,
-    inlier_distance_m: float = 1.5,
-    confidence: float = 0.999,
-    max_iterations: int = 200_000,
     rng: np.random.Generator | int | None = None,
-    checker_horizontal_m: float = 1.5,
-    checker_vertical_m: float = 0.5,
-    min_separation_m: float = 5.0,
-    inlier_cell_m: float = 3.0,
-    guided: bool = True,
-    partners_per_sample: int = 8,
-    partner_candidates: int = 256,
-    refine_iterations: int = 10,
-    batch_size: int = 256,
-    n_candidates: int = 64,
+    **overrides,
 ) -> tuple[np.ndarray, np.ndarray, int]:
     """RANSAC for a yaw + translation transform from putative point correspondences.
 
@@ -414,18 +459,10 @@ def ransac_4dof(
     Args:
         points_src, points_ref: (N, 3) and (M, 3) clouds (metres, source / reference frame).
         corr_src, corr_ref: (K,) integer indices of the putative correspondences.
-        inlier_distance_m: inlier threshold d on the 3-D residual (m).
-        confidence: p of the adaptive bound, in [0, 1]; 1 runs ``max_iterations``.
-        max_iterations: cap on the minimal samples drawn.
+        params: the settings (:class:`Ransac4DofParams`; None: its defaults).
         rng: a numpy Generator or a seed (deterministic for a fixed seed).
-        checker_horizontal_m, checker_vertical_m, min_separation_m: the 4-DoF checker (m).
-        inlier_cell_m: cell size of the spread score (m, reference frame; 0 = plain count).
-        guided: use the checker-guided sampler (see above).
-        partners_per_sample: second correspondences drawn per first one (guided).
-        partner_candidates: window candidates checked per first one (guided; 0 = all).
-        refine_iterations: refit / re-collect rounds of the local optimisation (0 = none).
-        batch_size: first draws per batch (guided) or samples / 4 per batch (plain), at most.
-        n_candidates: hypotheses kept for exact rescoring (guided).
+        overrides: settings replacing those of ``params``, by field name (``TypeError``
+            for an unknown one).
 
     Returns:
         ``(T_ref_src, inlier_mask, n_iterations)``: the 4x4 float64 transform (identity when
@@ -444,32 +481,21 @@ def ransac_4dof(
         min(cs.min(), cr.min()) < 0 or cs.max() >= len(pts_s) or cr.max() >= len(pts_r)
     ):
         raise IndexError("a correspondence index is out of range")
-    if not 0.0 <= confidence <= 1.0:
-        raise ValueError(f"confidence must lie in [0, 1], got {confidence}")
-    if inlier_distance_m <= 0 or max_iterations < 1 or partners_per_sample < 1:
+    p = replace(params or Ransac4DofParams(), **overrides)
+    if not 0.0 <= p.confidence <= 1.0:
+        raise ValueError(f"confidence must lie in [0, 1], got {p.confidence}")
+    if p.inlier_distance_m <= 0 or p.max_iterations < 1 or p.partners_per_sample < 1:
         raise ValueError("inlier_distance_m, max_iterations, partners_per_sample must be > 0")
-    s = _Settings(
-        d=float(inlier_distance_m),
-        tol_h=float(checker_horizontal_m),
-        tol_z=float(checker_vertical_m),
-        min_sep=float(min_separation_m),
-        confidence=float(confidence),
-        max_iterations=int(max_iterations),
-        partners=int(partners_per_sample),
-        n_check=max(0, int(partner_candidates)),
-        batch=max(1, int(batch_size)),
-        n_keep=max(1, int(n_candidates)),
-        rounds=max(0, int(refine_iterations)),
-    )
+    s = p._normalised()
     rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
     K = len(cs)
     if K < 2:
         return np.eye(4), np.zeros(K, dtype=bool), 0
     if not (np.isfinite(pts_s[cs]).all() and np.isfinite(pts_r[cr]).all()):
         raise ValueError("a corresponding point is not finite")
-    prob = _Problem(pts_s[cs], pts_r[cr], float(inlier_cell_m))
+    prob = _Problem(pts_s[cs], pts_r[cr], s.inlier_cell_m)
     best = _Best()
-    iterations = (_run_guided if guided else _run_plain)(prob, rng, best, s)
+    iterations = (_run_guided if s.guided else _run_plain)(prob, rng, best, s)
     if best.T is None:
         return np.eye(4), np.zeros(K, dtype=bool), iterations
     mask = np.zeros(K, dtype=bool)
@@ -477,7 +503,7 @@ def ransac_4dof(
     return best.T, mask, iterations
 
 
-def _run_plain(prob: _Problem, rng: np.random.Generator, best: _Best, s: _Settings) -> int:
+def _run_plain(prob: _Problem, rng: np.random.Generator, best: _Best, s: Ransac4DofParams) -> int:
     """Uniform 2-point sampling with the checker as rejection; returns samples drawn."""
     n = prob.n
     iterations = 0
@@ -492,16 +518,16 @@ def _run_plain(prob: _Problem, rng: np.random.Generator, best: _Best, s: _Settin
         dh_s = np.hypot(*(prob.ps[b, :2] - prob.ps[a, :2]).T)
         dh_r = np.hypot(*(prob.pr[b, :2] - prob.pr[a, :2]).T)
         ok = (
-            (np.abs(prob.tz[a] - prob.tz[b]) <= s.tol_z)
-            & (np.abs(dh_s - dh_r) <= s.tol_h)
-            & (np.minimum(dh_s, dh_r) >= s.min_sep)
+            (np.abs(prob.tz[a] - prob.tz[b]) <= s.checker_vertical_m)
+            & (np.abs(dh_s - dh_r) <= s.checker_horizontal_m)
+            & (np.minimum(dh_s, dh_r) >= s.min_separation_m)
         )
         a, b = a[ok], b[ok]
         yc, ys, t = _two_point_hypotheses(prob.ps[a], prob.pr[a], prob.ps[b], prob.pr[b])
         if best.offer(prob, yc, ys, t, s):
             w = best.key[1] / n
             needed = _iterations_needed(w * w, s.confidence)
-        size = min(2 * size, 4 * s.batch)
+        size = min(2 * size, 4 * s.batch_size)
     return iterations
 
 
@@ -522,19 +548,19 @@ def _local_scores(prob: _Problem, a, owner, c, h_owner, yc, ys, t, d: float):
     return prob.tally(hyp, idx, r2, d, H)
 
 
-def _run_guided(prob: _Problem, rng: np.random.Generator, best: _Best, s: _Settings) -> int:
+def _run_guided(prob: _Problem, rng: np.random.Generator, best: _Best, s: Ransac4DofParams) -> int:
     """Checker-guided sampling (see :func:`ransac_4dof`); returns samples drawn."""
-    n, m = prob.n, s.partners
+    n, m = prob.n, s.partners_per_sample
     iterations = firsts = 0
     needed_firsts = math.inf
     size = 8
     cand = None  # (yc, ys, t, cells, counts, msac) of the best local hypotheses
     while iterations < s.max_iterations and firsts < needed_firsts:
         a = rng.integers(0, n, int(min(size, needed_firsts - firsts + 1)))
-        lo, hi = prob.window(prob.tz[a], s.tol_z)
-        W = np.minimum(hi - lo, s.n_check) if s.n_check > 0 else hi - lo
+        lo, hi = prob.window(prob.tz[a], s.checker_vertical_m)
+        W = np.minimum(hi - lo, s.partner_candidates) if s.partner_candidates > 0 else hi - lo
         a = a[: max(1, int(np.searchsorted(np.cumsum(W), _FLAT // 2)))]
-        owner, c, eligible = _partners(prob, a, s, s.n_check, rng)
+        owner, c, eligible = _partners(prob, a, s, s.partner_candidates, rng)
         # up to m distinct eligible partners per first, uniformly: sort by (owner, random key)
         e_owner, e_c = owner[eligible], c[eligible]
         order = np.lexsort((rng.random(len(e_c)), e_owner))
@@ -555,17 +581,19 @@ def _run_guided(prob: _Problem, rng: np.random.Generator, best: _Best, s: _Setti
         h_owner, h_b = e_owner[pick], e_c[pick]
         iterations += int(drawn.sum())
         firsts += len(a)
-        size = min(2 * size, s.batch)
+        size = min(2 * size, s.batch_size)
         if len(h_owner) == 0:
             continue
         ha = a[h_owner]
         yc, ys, t = _two_point_hypotheses(prob.ps[ha], prob.pr[ha], prob.ps[h_b], prob.pr[h_b])
-        cells, counts, msac = _local_scores(prob, a, owner, c, h_owner, yc, ys, t, s.d)
+        cells, counts, msac = _local_scores(
+            prob, a, owner, c, h_owner, yc, ys, t, s.inlier_distance_m
+        )
         new = (yc, ys, t, cells, counts, msac)
         if cand is not None:
             new = tuple(np.concatenate(p) for p in zip(cand, new, strict=True))
         cand = new
-        top = np.lexsort((cand[5], cand[4], cand[3]))[::-1][: s.n_keep]
+        top = np.lexsort((cand[5], cand[4], cand[3]))[::-1][: s.n_candidates]
         cand = tuple(p[top] for p in cand)
         k = int(np.lexsort((msac, counts, cells))[-1])  # the batch's best: score it exactly
         if best.offer(prob, yc[k : k + 1], ys[k : k + 1], t[k : k + 1], s):
@@ -573,7 +601,7 @@ def _run_guided(prob: _Problem, rng: np.random.Generator, best: _Best, s: _Setti
                 _guided_sample_probability(prob, best.mask, s), s.confidence
             )
     if cand is not None:
-        cells, counts, msac = prob.score(cand[0], cand[1], cand[2], s.d)
+        cells, counts, msac = prob.score(cand[0], cand[1], cand[2], s.inlier_distance_m)
         for k in np.lexsort((msac, counts, cells))[::-1][:8]:  # refine the exact best few
             best.offer(prob, cand[0][k : k + 1], cand[1][k : k + 1], cand[2][k : k + 1], s)
     return iterations

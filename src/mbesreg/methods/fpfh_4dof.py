@@ -27,10 +27,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..registration4dof import ransac_4dof, yaw_deg_of
+from ..registration4dof import Ransac4DofParams, ransac_4dof, yaw_deg_of
 from .base import MethodResult
 from .fpfh import compute_features
 
+#: Parameters and their defaults: FPFH as :mod:`mbesreg.methods.fpfh`, the matching, and
+#: the settings of :func:`mbesreg.registration4dof.ransac_4dof` with the defaults of
+#: :class:`~mbesreg.registration4dof.Ransac4DofParams` (``batch_size`` and ``n_candidates``
+#: are not configurable).
 DEFAULTS = {
     "normal_radius_m": 3.0,
     "normal_max_nn": 30,
@@ -38,18 +42,18 @@ DEFAULTS = {
     "feature_max_nn": 100,
     "feature_knn": 3,
     "mutual_filter": False,
-    "inlier_distance_m": 1.5,
-    "confidence": 0.999,
-    "max_iterations": 200000,
+    "inlier_distance_m": Ransac4DofParams.inlier_distance_m,
+    "confidence": Ransac4DofParams.confidence,
+    "max_iterations": Ransac4DofParams.max_iterations,
     "min_inliers": 6,
-    "refine_iterations": 10,
-    "checker_horizontal_m": 1.5,
-    "checker_vertical_m": 0.5,
-    "min_separation_m": 5.0,
-    "inlier_cell_m": 3.0,
-    "guided": True,
-    "partners_per_sample": 8,
-    "partner_candidates": 256,
+    "refine_iterations": Ransac4DofParams.refine_iterations,
+    "checker_horizontal_m": Ransac4DofParams.checker_horizontal_m,
+    "checker_vertical_m": Ransac4DofParams.checker_vertical_m,
+    "min_separation_m": Ransac4DofParams.min_separation_m,
+    "inlier_cell_m": Ransac4DofParams.inlier_cell_m,
+    "guided": Ransac4DofParams.guided,
+    "partners_per_sample": Ransac4DofParams.partners_per_sample,
+    "partner_candidates": Ransac4DofParams.partner_candidates,
 }
 
 
@@ -123,18 +127,8 @@ def register_features(
         points_ref,
         put_src,
         put_ref,
-        inlier_distance_m=float(params["inlier_distance_m"]),
-        confidence=float(params["confidence"]),
-        max_iterations=int(params["max_iterations"]),
+        Ransac4DofParams.from_params(params),
         rng=np.random.default_rng(seed),
-        checker_horizontal_m=float(params["checker_horizontal_m"]),
-        checker_vertical_m=float(params["checker_vertical_m"]),
-        min_separation_m=float(params["min_separation_m"]),
-        inlier_cell_m=float(params["inlier_cell_m"]),
-        guided=bool(params["guided"]),
-        partners_per_sample=int(params["partners_per_sample"]),
-        partner_candidates=int(params["partner_candidates"]),
-        refine_iterations=int(params["refine_iterations"]),
     )
     n_inliers = int(mask.sum())
     rmse = 0.0

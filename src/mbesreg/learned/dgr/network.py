@@ -399,15 +399,18 @@ def register_dgr(
         T[:3, 3] = t_np
         out["status"] = "ok"
     elif p["safeguard_method"] == "4dof":
-        from mbesreg.registration4dof import ransac_4dof
+        from mbesreg.registration4dof import Ransac4DofParams, ransac_4dof
 
+        settings = Ransac4DofParams(
+            inlier_distance_m=float(p["safeguard_distance_m"]),
+            max_iterations=int(p["safeguard_iterations"]),
+        )
         T, mask, n_iter = ransac_4dof(
             putative.vox_src.points,
             putative.vox_ref.points,
             putative.idx_src,
             putative.idx_ref,
-            inlier_distance_m=float(p["safeguard_distance_m"]),
-            max_iterations=int(p["safeguard_iterations"]),
+            settings,
             rng=np.random.default_rng(int(seed)),
         )
         out["status"] = "safeguard"

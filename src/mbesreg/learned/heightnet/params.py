@@ -7,6 +7,8 @@ whose ``DEFAULTS`` these are) checks a configuration without loading torch.
 
 from __future__ import annotations
 
+from mbesreg.registration4dof import Ransac4DofParams
+
 __all__ = ["POSE_DEFAULTS"]
 
 #: Pose parameters and their defaults.
@@ -16,13 +18,16 @@ POSE_DEFAULTS: dict = {
     # from each set, verified together)
     "matching": "mutual",
     "feature_knn": 3,
-    # ransac_4dof on the matched cells' keypoints (cell centre x, y; mean z)
+    # ransac_4dof on the matched cells' keypoints (cell centre x, y; mean z): HeightNet's
+    # own tolerances for 2 m cells (wider than Ransac4DofParams' defaults, which are set for
+    # point matches) and its own iteration cap; the settings not listed here take
+    # Ransac4DofParams' defaults
     "inlier_distance_m": 2.0,
     "checker_horizontal_m": 2.0,
     "checker_vertical_m": 1.0,
     "min_separation_m": 10.0,
     "inlier_cell_m": 4.0,
-    "confidence": 0.999,
+    "confidence": Ransac4DofParams.confidence,
     "max_iterations": 100_000,
     "min_inliers": 6,
     # hypotheses: RANSAC reruns on the matches left over by the earlier ones; the one whose

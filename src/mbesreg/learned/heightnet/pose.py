@@ -51,7 +51,7 @@ import time
 import numpy as np
 import torch
 
-from mbesreg.registration4dof import ransac_4dof, yaw_deg_of
+from mbesreg.registration4dof import Ransac4DofParams, ransac_4dof, yaw_deg_of
 from mbesreg.registration_gicp import DEFAULTS as GICP_DEFAULTS
 from mbesreg.registration_gicp import align as gicp_align
 
@@ -166,14 +166,8 @@ def _hypotheses(d_src, d_ref, mi, mj, p, rng, hyps: list) -> int:
             d_ref.hmap.cell_xyz_m,
             mi[idx],
             mj[idx],
-            inlier_distance_m=float(p["inlier_distance_m"]),
-            confidence=float(p["confidence"]),
-            max_iterations=int(p["max_iterations"]),
+            Ransac4DofParams.from_params(p),
             rng=rng,
-            checker_horizontal_m=float(p["checker_horizontal_m"]),
-            checker_vertical_m=float(p["checker_vertical_m"]),
-            min_separation_m=float(p["min_separation_m"]),
-            inlier_cell_m=float(p["inlier_cell_m"]),
         )
         n_iter += int(it)
         n_in = int(mask.sum())
