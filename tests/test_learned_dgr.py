@@ -20,11 +20,11 @@ from mbesreg.learned.dgr import (
 )
 from mbesreg.learned.fcgf import ResUNet, count_parameters
 from mbesreg.learned.losses import weighted_procrustes
-from mbesreg.learned.ransac import icp_point_to_point
 from mbesreg.learned.sparse import HYPERCROSS
 from mbesreg.learned.train import train
 from mbesreg.methods import dgr as dgr_method
 from mbesreg.methods.base import MethodContext
+from mbesreg.registration_open3d import icp_point_to_point
 
 # every test of this module on one torch thread (conftest.one_torch_thread)
 pytestmark = pytest.mark.usefixtures("one_torch_thread")

@@ -19,7 +19,8 @@
 * :mod:`~mbesreg.learned.convert`: MinkowskiEngine checkpoints onto our modules;
 * :mod:`~mbesreg.learned.data`: pair files, pairs drawn from submaps, synthetic pairs,
   voxelisation;
-* :mod:`~mbesreg.learned.ransac`: Open3D RANSAC/ICP wrappers, feature nearest neighbours.
+* :mod:`~mbesreg.learned.ransac`: feature nearest neighbours (Open3D RANSAC/ICP:
+  :mod:`mbesreg.registration_open3d`).
 
 Everything runs on the CPU and, unchanged, on CUDA (models carry their device). Within the
 package the shared pieces (checkpoint, data, sparse, ransac, trainer) sit below the method

@@ -7,9 +7,10 @@ On given keypoints and their descriptors: Open3D's
 ``registration_ransac_based_on_feature_matching`` (the paper's: ``ransac_n`` points per
 hypothesis, ``ransac_iterations`` with ``ransac_confidence`` 1.0 = no early stop, inlier
 distance ``ransac_distance_m``, edge-length and distance checkers, optional mutual filter),
-seeded by ``seed``; or, with ``ransac_method: 4dof``, the yaw + translation RANSAC of
-:mod:`mbesreg.methods.fpfh_4dof` on the same descriptors (inlier distance
-``ransac_distance_m``, its other settings fpfh_4dof's defaults).
+seeded by ``seed`` (:func:`mbesreg.registration_open3d.ransac_open3d`); or,
+with ``ransac_method: 4dof``, the yaw + translation RANSAC of :mod:`mbesreg.methods.fpfh_4dof`
+on the same descriptors (inlier distance ``ransac_distance_m``, its other settings
+fpfh_4dof's defaults).
 """
 
 from __future__ import annotations
@@ -109,14 +110,13 @@ def register_on_features(
         return res
     if p["ransac_method"] != "open3d":
         raise ValueError(f"unknown ransac_method {p['ransac_method']!r}")
-    from mbesreg.learned.ransac import ransac_on_feature_matching, seed_open3d
+    from mbesreg.registration_open3d import ransac_open3d
 
-    seed_open3d(seed)
-    res = ransac_on_feature_matching(
+    res = ransac_open3d(
         points_src,
         points_ref,
-        feats_src,
-        feats_ref,
+        features=(feats_src, feats_ref),
+        seed=seed,
         distance_m=p["ransac_distance_m"],
         ransac_n=p["ransac_n"],
         iterations=p["ransac_iterations"],

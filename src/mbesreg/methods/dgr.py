@@ -13,7 +13,7 @@ point-to-point ICP at 2 m.
 Status ``"ok"`` when weighted Procrustes ran, ``"safeguard"`` when the safeguard did (the
 fork's ``success = False``; a transform is still returned). Correspondences for IR/FMR are
 the mutual nearest neighbours of the FCGF features, each input point carrying its voxel's
-feature. Open3D's RNG is seeded from ``context.seed``; ``threads`` sets
+feature. The safeguard RANSAC is seeded from ``context.seed``; ``threads`` sets
 ``torch.set_num_threads`` for the call. Measured on the shared 2-core build machine:
 more than one torch thread pays off only when the cores are otherwise idle; with another
 process on the second core the many small sparse-convolution ops of a forward pass ran
@@ -49,7 +49,6 @@ def register(
     """Register ``points_src`` onto ``points_ref`` ((N, 3) metres, pair frame) with DGR."""
     from mbesreg.learned.checkpoint import model_voxel_size
     from mbesreg.learned.dgr import DGRModel, putative_correspondences, register_dgr
-    from mbesreg.learned.ransac import seed_open3d
 
     p = with_defaults("dgr", DEFAULT_PARAMS, params)
     model = context.model if context is not None else None
@@ -57,7 +56,6 @@ def register(
         raise TypeError("dgr needs context.model = a loaded DGR model (mbesreg.learned.load_model)")
     with torch_threads(threads):
         t0 = time.perf_counter()
-        seed_open3d(context.seed)
         voxel = model_voxel_size(model, p["voxel_size_m"], method="dgr")
         put = putative_correspondences(model.fcgf, points_src, points_ref, voxel)
         t1 = time.perf_counter()

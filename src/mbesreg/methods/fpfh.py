@@ -5,8 +5,8 @@ neighbours (33-D). RANSAC: no mutual filter, ``ransac_n`` 3, 50,000 iterations w
 confidence 1.0 (no early stop: the authors' ``RANSACConvergenceCriteria(N, 500)`` clipped
 the confidence to 1), inlier distance 1.5 m, checkers edge length 0.9 and distance 1.5 m.
 The correspondences recorded for IR/FMR are the mutual nearest neighbours in FPFH space.
-Open3D's RANSAC is seeded from the pair's seed, but it is multithreaded: results may still
-differ between runs.
+Open3D's RANSAC is seeded from the pair's seed (:mod:`mbesreg.registration_open3d`), but it
+is multithreaded: results may still differ between runs.
 """
 
 from __future__ import annotations
@@ -52,28 +52,23 @@ def features(points: np.ndarray, params: dict, context=None) -> np.ndarray:
 
 
 def ransac_feature_matching(src, ref, f_src, f_ref, params, seed: int):
-    """Open3D RANSAC on feature matching with the adapter's parameters."""
-    import open3d as o3d
+    """Open3D RANSAC on feature matching with the adapter's parameters, on Open3D clouds
+    and features (:func:`compute_features`), seeded by ``seed``
+    (:func:`mbesreg.registration_open3d.ransac_open3d`)."""
+    from ..registration_open3d import ransac_open3d
 
-    reg = o3d.pipelines.registration
-    o3d.utility.random.seed(int(seed) & 0x7FFFFFFF)
-    d = params["max_correspondence_distance_m"]
-    return reg.registration_ransac_based_on_feature_matching(
-        src,
-        ref,
-        f_src,
-        f_ref,
-        params["mutual_filter"],
-        d,
-        reg.TransformationEstimationPointToPoint(False),
-        int(params["ransac_n"]),
-        [
-            reg.CorrespondenceCheckerBasedOnEdgeLength(params["edge_length_checker"]),
-            reg.CorrespondenceCheckerBasedOnDistance(params["distance_checker_m"]),
-        ],
-        reg.RANSACConvergenceCriteria(
-            int(params["ransac_iterations"]), float(params["ransac_confidence"])
-        ),
+    return ransac_open3d(
+        np.asarray(src.points),
+        np.asarray(ref.points),
+        features=(np.asarray(f_src.data).T, np.asarray(f_ref.data).T),
+        seed=seed,
+        distance_m=params["max_correspondence_distance_m"],
+        ransac_n=params["ransac_n"],
+        iterations=params["ransac_iterations"],
+        confidence=params["ransac_confidence"],
+        checker_edge_length=params["edge_length_checker"],
+        checker_distance_m=params["distance_checker_m"],
+        mutual_filter=params["mutual_filter"],
     )
 
 
@@ -87,12 +82,12 @@ def register(points_src, points_ref, params, *, threads=1, context=None) -> Meth
     ref, f_ref = compute_features(points_ref, params)
     res = ransac_feature_matching(src, ref, f_src, f_ref, params, context.seed if context else 0)
     return MethodResult(
-        T_ref_src_pred=np.asarray(res.transformation),
-        status="ok" if len(res.correspondence_set) else "no_correspondences",
+        T_ref_src_pred=res.T_ref_src,
+        status="ok" if len(res.correspondences) else "no_correspondences",
         iterations=int(params["ransac_iterations"]),
-        fitness=float(res.fitness),
-        inlier_rmse=float(res.inlier_rmse),
+        fitness=res.fitness,
+        inlier_rmse=res.inlier_rmse,
         features_src=np.asarray(f_src.data).T,
         features_ref=np.asarray(f_ref.data).T,
-        diagnostics={"n_inliers": len(res.correspondence_set)},
+        diagnostics={"n_inliers": len(res.correspondences)},
     )

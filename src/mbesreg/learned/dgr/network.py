@@ -43,11 +43,13 @@ import numpy as np
 import torch
 from torch import nn
 
+from mbesreg.registration_open3d import icp_point_to_point, ransac_open3d
+
 from ..checkpoint import model_voxel_size
 from ..data import Voxels
 from ..fcgf.network import FCGF_PROFILES, ResUNet, build_fcgf, extract_features, model_device
 from ..losses import weighted_procrustes
-from ..ransac import feature_nearest_neighbours, icp_point_to_point, ransac_on_correspondences
+from ..ransac import feature_nearest_neighbours
 from ..sparse import HYPERCROSS, HYPERCUBE, SparseTensor
 
 __all__ = [
@@ -327,9 +329,8 @@ def register_dgr(
     Procrustes ran, ``"safeguard"`` when the safeguard RANSAC ran), ``wsum``,
     ``n_correspondences``, ``putative`` (the :class:`Putative`, for the caller's metrics),
     and diagnostics (``refine``, ``icp_fitness``, ``icp_inlier_rmse``,
-    ``safeguard_iterations`` (the samples drawn), ...). ``seed`` seeds the 4-DoF safeguard
-    (Open3D's RANSAC draws from Open3D's global generator: seed it with
-    :func:`mbesreg.learned.ransac.seed_open3d`).
+    ``safeguard_iterations`` (the samples drawn), ...). ``seed`` seeds the safeguard, either
+    one (Open3D's by :func:`mbesreg.registration_open3d.seed_open3d`).
     """
     p = {**DGR_REGISTRATION_DEFAULTS, **(params or {})}
     unknown = set(p) - set(DGR_REGISTRATION_DEFAULTS)
@@ -422,10 +423,11 @@ def register_dgr(
         if checkers is None:
             checkers = _profile_default_checkers(getattr(model, "profile", "tiny"))
         corr = np.stack([putative.idx_src, putative.idx_ref], axis=1)
-        res = ransac_on_correspondences(
+        res = ransac_open3d(
             putative.vox_src.points,
             putative.vox_ref.points,
-            corr,
+            correspondences=corr,
+            seed=seed,
             distance_m=float(p["safeguard_distance_m"]),
             ransac_n=int(p["safeguard_ransac_n"]),
             iterations=int(p["safeguard_iterations"]),
