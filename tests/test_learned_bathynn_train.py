@@ -133,10 +133,10 @@ def test_adapter_recovers_a_known_transform(easy_pair, overfit_model):
     assert res.features_src.shape == (2000, 32) and res.features_ref.shape == (2000, 32)
     assert res.diagnostics["n_keypoints_src"] == 1460
     # the descriptors match across the pair: mutual-NN inlier ratio well above chance
-    from mbesreg.learned.ransac import mutual_nn_torch
     from mbesreg.learned.train import inlier_ratio
+    from mbesreg.learned.trainer import validation_mutual_nn
 
-    i, j = mutual_nn_torch(res.features_src, res.features_ref)
+    i, j = validation_mutual_nn(res.features_src, res.features_ref)
     T = easy_pair.T_ref_src_gt
     assert inlier_ratio(easy_pair.points_src, easy_pair.points_ref, T, i, j, 2.0) > 0.1
     # the same seed gives the same result

@@ -205,3 +205,83 @@ def test_nearest_rows_matches_exhaustive_search_with_ties(scale, k):
     # k above the number of data rows: all of them, in order; no queries: no rows
     np.testing.assert_array_equal(nearest_rows(x[:4], y[:2], 5), exhaustive(x[:4], y[:2]))
     assert nearest_rows(x[:0], y, k).shape == (0, k)
+
+
+def _as_pairs(idx_src, idx_ref):
+    return sorted(zip(idx_src.tolist(), idx_ref.tolist(), strict=True))
+
+
+def test_mutual_nearest_neighbours_search_options_on_a_hand_made_tie():
+    # ref 0 lies halfway between src 0 and src 1 (an exact tie, in float32 and float64);
+    # ref 1 is src 2 itself; src 3 is a copy of src 2 (a repeated descriptor)
+    pad = np.zeros((4, 3))  # 5-D: "auto" takes the brute-force search
+    f_src = np.c_[[[0.0, 0.0], [2.0, 0.0], [9.0, 9.0], [9.0, 9.0]], pad]
+    f_ref = np.c_[[[1.0, 0.0], [9.0, 9.0]], pad[:2]]
+    want_src, want_ref = [0, 2], [0, 1]  # the tie to the lowest index, both ways
+    for kw in ({}, {"dedupe": False}, {"search": "brute"},
+               {"search": "torch", "dedupe": False}):  # fmt: skip
+        i, j = mutual_nearest_neighbours(f_src, f_ref, **kw)
+        np.testing.assert_array_equal(i, want_src, err_msg=str(kw))
+        np.testing.assert_array_equal(j, want_ref, err_msg=str(kw))
+    # the k-d tree settles the tie its own way, but still matches each row at most once
+    i, j = mutual_nearest_neighbours(f_src, f_ref, search="kdtree", dedupe=False)
+    assert len(set(i.tolist())) == len(i) == len(set(j.tolist())) and (2 in i or 3 in i)
+    i, j = mutual_nearest_neighbours(f_src, f_ref, search="kdtree")  # deduped: the first
+    assert _as_pairs(i, j)[-1] == (2, 1)
+
+
+def test_mutual_nearest_neighbours_order_dtype_and_dot_similarity():
+    f_src = np.array([[0.0, 5.0], [1.0, 0.0], [10.0, 0.0]])
+    f_ref = np.array([[9.5, 0.0], [0.0, 4.0]])
+    # L2: ref 0 <-> src 2, ref 1 <-> src 0
+    i, j = mutual_nearest_neighbours(f_src, f_ref, index_dtype=np.int64)
+    assert i.dtype == j.dtype == np.int64
+    np.testing.assert_array_equal(i, [2, 0])  # by reference index (the default)
+    np.testing.assert_array_equal(j, [0, 1])
+    i, j = mutual_nearest_neighbours(f_src, f_ref, order="src")
+    np.testing.assert_array_equal(i, [0, 2])
+    np.testing.assert_array_equal(j, [1, 0])
+    # the largest inner product: src 2 (10 x 9.5) beats every other for ref 0, src 0 (5 x 4)
+    # for ref 1; src 1 (1 x 9.5) has ref 0 as its best but ref 0 prefers src 2
+    i, j = mutual_nearest_neighbours(f_src, f_ref, search="torch",
+                                     similarity="dot", order="src", dedupe=False)  # fmt: skip
+    np.testing.assert_array_equal(i, [0, 2])
+    np.testing.assert_array_equal(j, [1, 0])
+    # dot and L2 differ where the norms do: a long vector wins the dot product
+    long = np.array([[1.0, 0.0], [3.0, 0.5]])
+    one = np.array([[1.0, 0.0]])
+    kw = {"search": "torch", "dedupe": False}
+    assert _as_pairs(*mutual_nearest_neighbours(long, one, **kw)) == [(0, 0)]
+    assert _as_pairs(*mutual_nearest_neighbours(long, one, similarity="dot", **kw)) == [(1, 0)]
+    with pytest.raises(ValueError, match="similarity"):
+        mutual_nearest_neighbours(long, one, similarity="dot")
+    with pytest.raises(ValueError, match="search"):
+        mutual_nearest_neighbours(long, one, search="faiss")
+    with pytest.raises(ValueError, match="order"):
+        mutual_nearest_neighbours(long, one, order="both")
+
+
+@pytest.mark.parametrize("dim", [3, 32])
+def test_every_search_finds_the_same_pairs_without_ties(dim):
+    # random float64 descriptors are far from ties: every search (and HeightNet's cosine
+    # similarity on unit vectors, the benchmark's ground-truth matching on points) agrees
+    from mbesreg.metrics import gt_mutual_nearest_neighbours
+
+    rng = np.random.default_rng(dim)
+    f_ref = rng.normal(size=(400, dim))
+    f_src = f_ref[rng.permutation(400)[:300]] + rng.normal(0.0, 0.3, (300, dim))
+    want = _as_pairs(*mutual_nearest_neighbours(f_src, f_ref, search="brute"))
+    assert len(want) > 100
+    for kw in ({}, {"search": "kdtree"}, {"search": "torch", "dedupe": False},
+               {"search": "brute", "order": "src", "chunk": 7}):  # fmt: skip
+        assert _as_pairs(*mutual_nearest_neighbours(f_src, f_ref, **kw)) == want, kw
+    u_src = f_src / np.linalg.norm(f_src, axis=1, keepdims=True)
+    u_ref = f_ref / np.linalg.norm(f_ref, axis=1, keepdims=True)
+    unit = _as_pairs(*mutual_nearest_neighbours(u_src, u_ref, search="brute"))
+    dot = mutual_nearest_neighbours(u_src, u_ref, search="torch", similarity="dot",
+                                    dedupe=False)  # fmt: skip
+    assert _as_pairs(*dot) == unit
+    if dim == 3:
+        gt = gt_mutual_nearest_neighbours(f_src, f_ref, np.eye(4))
+        assert gt[0].dtype == np.int64 and _as_pairs(*gt) == want
+        assert np.all(np.diff(gt[1]) > 0)  # ordered by reference index

@@ -18,12 +18,13 @@
   model (our checkpoints, and the authors' formats through the converters);
 * :mod:`~mbesreg.learned.convert`: MinkowskiEngine checkpoints onto our modules;
 * :mod:`~mbesreg.learned.data`: pair files, pairs drawn from submaps, synthetic pairs,
-  voxelisation;
-* :mod:`~mbesreg.learned.ransac`: feature nearest neighbours (Open3D RANSAC/ICP:
-  :mod:`mbesreg.registration_open3d`).
+  voxelisation.
+
+Open3D's RANSAC and ICP are :mod:`mbesreg.registration_open3d`'s, descriptor nearest
+neighbours :mod:`mbesreg.metrics.features`' (shared with the classical methods).
 
 Everything runs on the CPU and, unchanged, on CUDA (models carry their device). Within the
-package the shared pieces (checkpoint, data, sparse, ransac, trainer) sit below the method
+package the shared pieces (checkpoint, data, sparse, trainer) sit below the method
 packages and the loaders (weights, train) above them: the import contract in pyproject.toml.
 
 The names below are imported on first use, so that a torch-free module of the package

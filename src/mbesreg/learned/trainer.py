@@ -19,8 +19,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from mbesreg.metrics.features import mutual_nearest_neighbours
+
 from .checkpoint import load_checkpoint, save_checkpoint
-from .ransac import mutual_nn_torch
 
 __all__ = [
     "CHECKPOINT_NAME",
@@ -29,6 +30,7 @@ __all__ = [
     "inlier_ratio",
     "nan_low",
     "point_mutual_nn",
+    "validation_mutual_nn",
 ]
 
 #: The final and the per-epoch checkpoint files in ``out_dir``.
@@ -51,11 +53,21 @@ def inlier_ratio(points_src, points_ref, T, idx_src, idx_ref, threshold_m) -> fl
     return float(np.mean(d < threshold_m))
 
 
+def validation_mutual_nn(features_src, features_ref) -> tuple[np.ndarray, np.ndarray]:
+    """The validation's feature matches: :func:`mbesreg.metrics.mutual_nearest_neighbours`
+    by float32 torch ``cdist`` (about 3x faster than the k-d tree on 7000 x 32-D features;
+    the same pairs as the benchmark's float64 search except where descriptors tie, e.g. two
+    points of one voxel sharing its feature), every row matched, as int64
+    ``(idx_src, idx_ref)`` ordered by source."""
+    return mutual_nearest_neighbours(features_src, features_ref, search="torch", order="src",
+                                     dedupe=False, index_dtype=np.int64)  # fmt: skip
+
+
 def point_mutual_nn(vox_src, feats_src, vox_ref, feats_ref):
-    """Mutual NN of per-point features (each point gets its voxel's feature)."""
+    """:func:`validation_mutual_nn` of per-point features (each point gets its voxel's)."""
     fs = feats_src.detach().float().cpu().numpy()[vox_src.inverse]
     fr = feats_ref.detach().float().cpu().numpy()[vox_ref.inverse]
-    return mutual_nn_torch(fs, fr)
+    return validation_mutual_nn(fs, fr)
 
 
 class Trainer:

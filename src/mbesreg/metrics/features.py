@@ -25,6 +25,7 @@ __all__ = [
     "FMR_RATIO",
     "FMR_RATIOS",
     "IR_DISTANCES_M",
+    "MUTUAL_NN_SEARCHES",
     "correspondence_distances",
     "feature_match_metrics",
     "feature_sweep_columns",
@@ -33,6 +34,7 @@ __all__ = [
     "ir_distance_column",
     "mutual_nearest_neighbours",
     "nearest_rows",
+    "nearest_rows_torch",
 ]
 
 #: Inlier distance threshold of the paper's IR and FMR (metres).
@@ -133,6 +135,24 @@ def nearest_rows(
     return out
 
 
+def nearest_rows_torch(queries, data, chunk: int = 2048):
+    """Index of the nearest ``data`` row (L2) of every ``queries`` row: torch tensors (on
+    any device, of one dtype) in, an (N,) int64 tensor out.
+
+    Chunked ``torch.cdist`` in the tensors' dtype (float32 for the learned methods'
+    descriptors; ties go to the lowest index of the distances as cdist rounds them).
+    """
+    import torch
+
+    out = []
+    for start in range(0, queries.shape[0], chunk):
+        d = torch.cdist(queries[start : start + chunk], data)
+        out.append(d.argmin(dim=1))
+    if not out:
+        return torch.zeros(0, dtype=torch.int64, device=queries.device)
+    return torch.cat(out)
+
+
 def _distinct_rows(f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``(rows, first)``: the distinct rows of ``f`` in order of first occurrence and the
     index of each one's first occurrence."""
@@ -141,68 +161,130 @@ def _distinct_rows(f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return f[first], first
 
 
+#: The searches of :func:`mutual_nearest_neighbours`.
+MUTUAL_NN_SEARCHES = ("auto", "brute", "kdtree", "torch")
+
+
+def _nearest_both_ways(f_src, f_ref, search: str, similarity: str, workers: int, chunk):
+    """``(ref row of each source row, source row of each ref row)``, int arrays."""
+    if search == "kdtree":
+        _, nn_rs = cKDTree(f_src).query(f_ref, k=1, workers=workers)
+        _, nn_sr = cKDTree(f_ref).query(f_src, k=1, workers=workers)
+        return nn_sr, nn_rs
+    if search == "brute":
+        nn_rs = nearest_rows(f_ref, f_src, 1, chunk or 256)[:, 0]
+        nn_sr = nearest_rows(f_src, f_ref, 1, chunk or 256)[:, 0]
+        return nn_sr, nn_rs
+    import torch
+
+    if similarity == "dot":  # one product in the input dtype, its best along both axes
+        s = (
+            torch.from_numpy(np.ascontiguousarray(f_src))
+            @ torch.from_numpy(np.ascontiguousarray(f_ref)).T
+        )
+        return s.argmax(dim=1).numpy(), s.argmax(dim=0).numpy()
+    fs = torch.from_numpy(np.ascontiguousarray(f_src, dtype=np.float32))
+    fr = torch.from_numpy(np.ascontiguousarray(f_ref, dtype=np.float32))
+    return nearest_rows_torch(fs, fr, chunk or 2048).numpy(), (
+        nearest_rows_torch(fr, fs, chunk or 2048).numpy()
+    )
+
+
 def mutual_nearest_neighbours(
     features_src: np.ndarray,
     features_ref: np.ndarray,
     *,
-    workers: int = 1,
-    chunk: int = 256,
+    search: str = "auto",
+    similarity: str = "l2",
+    order: str = "ref",
     dedupe: bool = True,
+    workers: int = 1,
+    chunk: int | None = None,
+    index_dtype=np.int32,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Mutual nearest neighbours in feature space (L2), the methods' correspondences.
+    """Mutual nearest neighbours in descriptor space: the methods' correspondences, and
+    the one search every mutual match in the package goes through.
 
     For each reference descriptor i, j is its nearest source descriptor; the pair is kept if i
     is in turn j's nearest reference descriptor (the authors' rule; no ratio test, no
-    threshold). Exact brute force by blocks of matrix products, float32 first with a float64
-    decision where float32 cannot separate candidates (7000 x 7000 32-D descriptors take
-    ~0.15 s on one core; a k-d tree needs ~2 s in that dimension); ties between
-    equidistant descriptors go to the lowest index. Low-dimensional inputs (D <= 4) use a
-    k-d tree instead.
+    threshold). Every pair is one source row matched with one reference row, each in at
+    most one pair.
+
+    Searches (``search``):
+
+    * ``"brute"``: exact, by blocks of matrix products, float32 first with a float64
+      decision where float32 cannot separate candidates (:func:`nearest_rows`; 7000 x 7000
+      32-D descriptors take ~0.15 s on one core; a k-d tree needs ~2 s in that dimension);
+      ties between equidistant descriptors go to the lowest index;
+    * ``"kdtree"``: scipy's k-d tree in float64 (``workers`` threads), which breaks ties its
+      own way;
+    * ``"auto"`` (default): ``"kdtree"`` for D <= 4, else ``"brute"``;
+    * ``"torch"``: float32 torch on the CPU (:func:`nearest_rows_torch`, chunked ``cdist``,
+      ties to the lowest index as float32 rounds the distances; what the training's
+      validation uses), or with ``similarity="dot"`` the largest inner product (one matrix
+      product in the input dtype, unit descriptors' cosine similarity, HeightNet's). No
+      finiteness check.
 
     Repeated descriptors (a voxel method gives every point of a voxel its voxel's
-    descriptor: ~7000 points share ~1700 descriptors at 2 m) are matched once: among equal
-    descriptors only the lowest-index point can be a nearest neighbour under that tie rule,
-    so the mutual matches of the distinct descriptors, mapped to their first points, are
-    the matches of the full arrays (about 15x less work for FCGF at 2 m).
+    descriptor: ~7000 points share ~1700 descriptors at 2 m) are matched once with
+    ``dedupe`` (the default): among equal descriptors only the lowest-index point can be a
+    nearest neighbour under the brute-force tie rule, so the mutual matches of the distinct
+    descriptors, mapped to their first points, are the matches of the full arrays (about
+    15x less work for FCGF at 2 m; the other searches' ties may fall otherwise).
 
     Args:
         features_src: (N, D) source descriptors (row k describes source point k).
         features_ref: (M, D) reference descriptors.
-        workers: threads of the k-d tree path (scipy's ``workers``); the matrix products use
-            the BLAS threads.
-        chunk: rows per block of the brute-force path (memory: chunk x N float32; small
-            blocks stay in cache and avoid the page faults of a large first block).
-        dedupe: match repeated descriptors once (same result; ``False`` matches every row).
+        search: ``"auto"``, ``"brute"``, ``"kdtree"`` or ``"torch"`` (above).
+        similarity: ``"l2"`` (Euclidean distance) or ``"dot"`` (largest inner product;
+            ``search="torch"`` only).
+        order: ``"ref"`` (pairs by increasing reference index) or ``"src"`` (by source).
+        dedupe: match repeated descriptors once (``False`` matches every row).
+        workers: threads of the k-d tree (scipy's ``workers``); the matrix products use
+            the BLAS / torch threads.
+        chunk: rows per block (None: 256 for ``"brute"``, whose memory is chunk x N float32
+            and whose small blocks stay in cache; 2048 for torch's ``cdist``).
+        index_dtype: dtype of the returned indices.
 
     Returns:
-        ``(idx_src, idx_ref)``: int32 index arrays into the two clouds, ordered by ``idx_ref``.
+        ``(idx_src, idx_ref)``: index arrays into the two clouds (``index_dtype``), ordered
+        by ``order``.
     """
-    f_src = np.asarray(features_src, dtype=np.float64)
-    f_ref = np.asarray(features_ref, dtype=np.float64)
+    if search not in MUTUAL_NN_SEARCHES:
+        raise ValueError(f"search must be one of {MUTUAL_NN_SEARCHES}, got {search!r}")
+    if similarity not in ("l2", "dot") or (similarity == "dot" and search != "torch"):
+        raise ValueError(
+            f"similarity must be 'l2', or 'dot' with search 'torch', got {similarity!r}"
+        )
+    if order not in ("ref", "src"):
+        raise ValueError(f"order must be 'ref' or 'src', got {order!r}")
+    f_src, f_ref = np.asarray(features_src), np.asarray(features_ref)
+    if search != "torch":
+        f_src, f_ref = f_src.astype(np.float64, copy=False), f_ref.astype(np.float64, copy=False)
     if f_src.ndim != 2 or f_ref.ndim != 2 or f_src.shape[1] != f_ref.shape[1]:
         raise ValueError(f"features must be (N, D) and (M, D), got {f_src.shape}, {f_ref.shape}")
     if len(f_src) == 0 or len(f_ref) == 0:
-        empty = np.empty(0, dtype=np.int32)
+        empty = np.empty(0, dtype=index_dtype)
         return empty, empty
-    if not (np.isfinite(f_src).all() and np.isfinite(f_ref).all()):
+    if search != "torch" and not (np.isfinite(f_src).all() and np.isfinite(f_ref).all()):
         raise ValueError("features hold non-finite values")
+    kw = {"search": search, "similarity": similarity, "order": order, "workers": workers,
+          "chunk": chunk, "index_dtype": index_dtype}  # fmt: skip
     if dedupe:
         u_src, first_src = _distinct_rows(f_src)
         u_ref, first_ref = _distinct_rows(f_ref)
         if len(u_src) < len(f_src) or len(u_ref) < len(f_ref):
-            cs, cr = mutual_nearest_neighbours(
-                u_src, u_ref, workers=workers, chunk=chunk, dedupe=False
-            )
-            # first occurrences are increasing in class order: still ordered by idx_ref
-            return first_src[cs].astype(np.int32), first_ref[cr].astype(np.int32)
-    if f_src.shape[1] <= 4:
-        _, j_of_i = cKDTree(f_src).query(f_ref, k=1, workers=workers)
-        _, i_of_j = cKDTree(f_ref).query(f_src, k=1, workers=workers)
-    else:
-        j_of_i = nearest_rows(f_ref, f_src, 1, chunk)[:, 0]
-        i_of_j = nearest_rows(f_src, f_ref, 1, chunk)[:, 0]
-    idx_ref = np.flatnonzero(i_of_j[j_of_i] == np.arange(len(f_ref)))
-    return j_of_i[idx_ref].astype(np.int32), idx_ref.astype(np.int32)
+            cs, cr = mutual_nearest_neighbours(u_src, u_ref, dedupe=False, **kw)
+            # first occurrences are increasing in class order: the order is kept
+            return first_src[cs].astype(index_dtype), first_ref[cr].astype(index_dtype)
+    if search == "auto":
+        search = "kdtree" if f_src.shape[1] <= 4 else "brute"
+    nn_sr, nn_rs = _nearest_both_ways(f_src, f_ref, search, similarity, workers, chunk)
+    if order == "ref":
+        idx_ref = np.flatnonzero(nn_sr[nn_rs] == np.arange(len(f_ref)))
+        return nn_rs[idx_ref].astype(index_dtype), idx_ref.astype(index_dtype)
+    idx_src = np.flatnonzero(nn_rs[nn_sr] == np.arange(len(f_src)))
+    return idx_src.astype(index_dtype), nn_sr[idx_src].astype(index_dtype)
 
 
 def correspondence_distances(

@@ -8,9 +8,9 @@ those correspondences. The paper does not report it; the benchmark keeps it as a
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from mbesreg.geometry import apply_transform
+from mbesreg.metrics.features import mutual_nearest_neighbours
 
 __all__ = ["gt_mutual_nearest_neighbours", "registration_mse"]
 
@@ -22,7 +22,9 @@ def gt_mutual_nearest_neighbours(
 
     For each reference point i, j is its nearest transformed source point; the pair is kept if
     i is in turn j's nearest reference point. Non-overlapping boundary points pair up too, as
-    in the authors' code. Ties between equidistant neighbours are broken by scipy's k-d tree.
+    in the authors' code. Ties between equidistant neighbours are broken by scipy's k-d tree
+    (:func:`mbesreg.metrics.features.mutual_nearest_neighbours` on the coordinates, every
+    point matched).
 
     Returns:
         ``(idx_src, idx_ref)``: int64 index arrays into the two clouds, ordered by ``idx_ref``.
@@ -32,10 +34,9 @@ def gt_mutual_nearest_neighbours(
     if len(src_gt) == 0 or len(ref) == 0:
         empty = np.empty(0, dtype=np.int64)
         return empty, empty
-    _, j_of_i = cKDTree(src_gt).query(ref, k=1)
-    _, i_of_j = cKDTree(ref).query(src_gt, k=1)
-    idx_ref = np.flatnonzero(i_of_j[j_of_i] == np.arange(len(ref)))
-    return j_of_i[idx_ref].astype(np.int64), idx_ref.astype(np.int64)
+    return mutual_nearest_neighbours(
+        src_gt, ref, search="kdtree", dedupe=False, index_dtype=np.int64
+    )
 
 
 def registration_mse(

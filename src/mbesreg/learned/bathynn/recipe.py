@@ -27,8 +27,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from ..ransac import mutual_nn_torch
-from ..trainer import Trainer, nan_low
+from ..trainer import Trainer, nan_low, validation_mutual_nn
 from .infer import extract
 from .loss import LOSS_DEFAULTS, training_loss
 from .network import BathyNN, build_bathynn
@@ -152,7 +151,7 @@ class BathyNNTrainer(Trainer):
             pair = self.val_pairs[i]
             fs = extract(self.model, pair.points_src, seed=self.seed + 2 * i).features
             fr = extract(self.model, pair.points_ref, seed=self.seed + 2 * i + 1).features
-            irs.append(self.pair_inlier_ratio(pair, *mutual_nn_torch(fs, fr)))
+            irs.append(self.pair_inlier_ratio(pair, *validation_mutual_nn(fs, fr)))
         return self.match_metrics(irs)
 
     def selection_key(self, metrics: dict) -> tuple:

@@ -43,13 +43,13 @@ import numpy as np
 import torch
 from torch import nn
 
+from mbesreg.metrics.features import nearest_rows_torch
 from mbesreg.registration_open3d import icp_point_to_point, ransac_open3d
 
 from ..checkpoint import model_voxel_size
 from ..data import Voxels
 from ..fcgf.network import FCGF_PROFILES, ResUNet, build_fcgf, extract_features, model_device
 from ..losses import weighted_procrustes
-from ..ransac import feature_nearest_neighbours
 from ..sparse import HYPERCROSS, HYPERCUBE, SparseTensor
 
 __all__ = [
@@ -206,7 +206,7 @@ def putative_correspondences(
     """Steps 1-2 of DGR: FCGF features and one feature-space NN per source voxel."""
     vs, fs = extract_features(fcgf, points_src, voxel_size)
     vr, fr = extract_features(fcgf, points_ref, voxel_size)
-    nn_idx = feature_nearest_neighbours(fs, fr).cpu().numpy()
+    nn_idx = nearest_rows_torch(fs, fr).cpu().numpy()
     return Putative(vs, vr, fs, fr, np.arange(len(vs), dtype=np.int64), nn_idx.astype(np.int64))
 
 

@@ -21,11 +21,12 @@ import math
 import numpy as np
 import torch
 
+from mbesreg.metrics.features import nearest_rows_torch
+
 from ..checkpoint import model_voxel_size
 from ..data import subsample
 from ..fcgf.network import extract_features
 from ..losses import rotation_error_rad, translation_error_m, weighted_procrustes
-from ..ransac import feature_nearest_neighbours
 from ..trainer import Trainer, nan_low, point_mutual_nn
 from .loss import inlier_bce_loss, procrustes_loss
 from .network import DGRModel, build_dgr, correspondence_input
@@ -125,7 +126,7 @@ class DGRTrainer(Trainer):
         ref = subsample(pair.points_ref, max_points, self.np_rng)
         vs, fs = extract_features(self.model.fcgf, src, p["voxel_size_m"])
         vr, fr = extract_features(self.model.fcgf, ref, p["voxel_size_m"])
-        nn_idx = feature_nearest_neighbours(fs, fr).cpu().numpy()
+        nn_idx = nearest_rows_torch(fs, fr).cpu().numpy()
         x0 = vs.points
         x1 = vr.points[nn_idx]
         T = pair.T_ref_src_gt

@@ -51,6 +51,7 @@ import time
 import numpy as np
 import torch
 
+from mbesreg.metrics.features import mutual_nearest_neighbours
 from mbesreg.registration4dof import Ransac4DofParams, ransac_4dof, yaw_deg_of
 from mbesreg.registration_gicp import DEFAULTS as GICP_DEFAULTS
 from mbesreg.registration_gicp import align as gicp_align
@@ -77,16 +78,16 @@ def match_cells(
     if len(f_src) == 0 or len(f_ref) == 0:
         e = np.zeros(0, dtype=np.int64)
         return e, e
-    s = (
-        torch.from_numpy(np.ascontiguousarray(f_src))
-        @ torch.from_numpy(np.ascontiguousarray(f_ref)).T
-    )
-    if matching == "mutual":
-        nn12 = s.argmax(dim=1)
-        nn21 = s.argmax(dim=0)
-        i = torch.nonzero(nn21[nn12] == torch.arange(len(f_src))).reshape(-1)
-        return i.numpy().astype(np.int64), nn12[i].numpy().astype(np.int64)
+    if matching == "mutual":  # cosine similarity: the largest inner product, in f's dtype
+        return mutual_nearest_neighbours(
+            f_src, f_ref, search="torch", similarity="dot", order="src", dedupe=False,
+            index_dtype=np.int64,
+        )  # fmt: skip
     if matching == "knn":
+        s = (
+            torch.from_numpy(np.ascontiguousarray(f_src))
+            @ torch.from_numpy(np.ascontiguousarray(f_ref)).T
+        )
         k = max(1, min(int(k), len(f_ref)))
         j = s.topk(k, dim=1).indices
         i = torch.arange(len(f_src)).repeat_interleave(k)

@@ -37,8 +37,7 @@ import numpy as np
 import torch
 
 from ..data import ground_truth_matches, subsample
-from ..ransac import mutual_nn_torch
-from ..trainer import Trainer, nan_low
+from ..trainer import Trainer, nan_low, validation_mutual_nn
 from .loss import predator_loss
 from .network import build_predator
 from .ops import calibrate_neighbors
@@ -226,7 +225,9 @@ class PredatorTrainer(Trainer):
                 irs.append(0.0)
                 continue
             f = feats.float().cpu().numpy()
-            irs.append(self.pair_inlier_ratio(pair, *mutual_nn_torch(f[: len(src)], f[len(src) :])))
+            irs.append(
+                self.pair_inlier_ratio(pair, *validation_mutual_nn(f[: len(src)], f[len(src) :]))
+            )
             recalls.append(float(stats["recall"]))
             for k in terms:
                 terms[k].append(float(stats[k]))
