@@ -1,5 +1,7 @@
 """File helpers: write-then-rename (a stage's output appears complete or not at all), and
-the sha256 of a file."""
+the sha256 of a file. Every atomic write of the package goes through :func:`atomic_file`
+(a file, or a text with :func:`write_text_atomic`) or :func:`atomic_dir` (a directory,
+e.g. a zarr store)."""
 
 from __future__ import annotations
 
@@ -11,7 +13,7 @@ import uuid
 from collections.abc import Iterator
 from pathlib import Path
 
-__all__ = ["atomic_dir", "atomic_file", "remove_path", "sha256_file"]
+__all__ = ["atomic_dir", "atomic_file", "remove_path", "sha256_file", "write_text_atomic"]
 
 
 def sha256_file(path: str | Path) -> str:
@@ -57,14 +59,28 @@ def atomic_dir(path: str | Path) -> Iterator[Path]:
 
 
 @contextlib.contextmanager
-def atomic_file(path: str | Path) -> Iterator[Path]:
-    """Yield a temporary file path next to ``path``; rename it to ``path`` on success."""
+def atomic_file(path: str | Path, *, tmp_name: str | None = None) -> Iterator[Path]:
+    """Yield a temporary file path next to ``path``; rename it to ``path`` on success.
+
+    On any exception the temporary file is removed and ``path`` is left untouched. The
+    temporary file is a hidden sibling with a unique name, or ``tmp_name`` in ``path``'s
+    folder (for writers that record their file's name, e.g. ``torch.save``).
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _tmp_sibling(path)
+    tmp = path.with_name(tmp_name) if tmp_name is not None else _tmp_sibling(path)
     try:
         yield tmp
         os.replace(tmp, path)
     finally:
         if tmp.exists():
             remove_path(tmp)
+
+
+def write_text_atomic(
+    path: str | Path, text: str, *, encoding: str | None = None, newline: str | None = None
+) -> None:
+    """Write ``text`` to ``path`` through :func:`atomic_file` (``encoding`` and ``newline``
+    as :meth:`pathlib.Path.write_text` takes them)."""
+    with atomic_file(path) as tmp:
+        tmp.write_text(text, encoding=encoding, newline=newline)

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import json
 import math
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -232,8 +231,9 @@ def update_zoo(
         profile = prov["params"]["profile"]
         name = (names or {}).get(folder.name, f"{folder.name}-{profile}")
         dst = zoo_dir / f"{name}.pt"
-        tmp = zoo_dir / f".{name}.pt.new"
-        try:
+        # a fixed temporary name: the checkpoint's zip records it (save_checkpoint), so that
+        # an export of the same weights is byte-identical to the shipped file
+        with atomic_file(dst, tmp_name=f".{name}.pt.new") as tmp:
             export_checkpoint(folder / "checkpoint.pt", tmp)
             if dst.is_file():
                 same = sha256_file(dst) == sha256_file(tmp)
@@ -246,9 +246,6 @@ def update_zoo(
                 )
             else:
                 report.append(f"{name}: new")
-            shutil.move(tmp, dst)
-        finally:
-            tmp.unlink(missing_ok=True)
         entry = zoo_entry(name, dst, prov)
         prov_out = {**prov, "zoo_file": dst.name, "zoo_sha256": entry["sha256"]}
         with atomic_file(zoo_dir / f"{name}.json") as t:

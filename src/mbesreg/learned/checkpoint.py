@@ -24,14 +24,12 @@ read).
 
 from __future__ import annotations
 
-import os
-import uuid
 from pathlib import Path
 
 import torch
 from torch import nn
 
-from .._atomic import sha256_file
+from .._atomic import atomic_file, sha256_file
 from ..safe_pickle import torch_load
 
 __all__ = [
@@ -85,14 +83,10 @@ def save_checkpoint(
         voxel = getattr(model, "voxel_size_m", None)
     payload["voxel_size_m"] = None if voxel is None else float(voxel)
     payload.update(extra or {})
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex[:8]}")
-    try:
+    # torch.save records its file's name up to the last dot: ".<name>" for every
+    # temporary name of atomic_file (".<name>.tmp-<random>")
+    with atomic_file(path) as tmp:
         torch.save(payload, tmp)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
     return path
 
 

@@ -38,13 +38,13 @@ from __future__ import annotations
 import copy
 import json
 import os
-import uuid
 from collections.abc import Mapping
 from importlib import import_module
 from pathlib import Path
 
 import torch
 
+from .._atomic import write_text_atomic
 from .checkpoint import LEARNED_PACKAGES, sha256_file
 from .data import PairSet, as_pair_set
 from .trainer import Trainer, inlier_ratio, nan_low, point_mutual_nn
@@ -123,16 +123,6 @@ def resolve_device(device: str | torch.device = "auto") -> torch.device:
     if str(device) == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     return torch.device(device)
-
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex[:8]}")
-    try:
-        tmp.write_text(text)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
 
 
 def _describe(pairs: PairSet) -> list[str]:
@@ -216,7 +206,7 @@ def train(
     from mbesreg import __version__
 
     info = {**config, "device": dev.type, "torch": torch.__version__, "mbesreg": __version__}
-    _atomic_write_text(out_dir / "config.json", json.dumps(info, indent=2, sort_keys=True) + "\n")
+    write_text_atomic(out_dir / "config.json", json.dumps(info, indent=2, sort_keys=True) + "\n")
     threads_prev = torch.get_num_threads()
     if threads is not None:
         torch.set_num_threads(max(1, int(threads)))
@@ -296,7 +286,7 @@ def write_provenance(out_dir: Path, info: dict, summary: dict, threads: int) -> 
         "sha256": sha256_file(ckpt),
         "train_log": summary["log"],
     }
-    _atomic_write_text(
+    write_text_atomic(
         out_dir / "provenance.json", json.dumps(prov, indent=2, sort_keys=True) + "\n"
     )
     return prov

@@ -11,14 +11,13 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
 import time
-import uuid
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from mbesreg._atomic import atomic_file
 from mbesreg.metrics.features import mutual_nearest_neighbours
 
 from .checkpoint import load_checkpoint, save_checkpoint
@@ -217,17 +216,11 @@ class Trainer:
     def write_log(self) -> None:
         cols = list(self.rows[0].keys()) if self.rows else ["epoch"]
         path = self.out_dir / "train_log.csv"
-        tmp = path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex[:8]}")
-        try:
-            with open(tmp, "w", newline="") as f:
-                w = csv.DictWriter(f, fieldnames=cols)
-                w.writeheader()
-                for r in self.rows:
-                    w.writerow(r)
-            os.replace(tmp, path)
-        finally:
-            if tmp.exists():
-                tmp.unlink()
+        with atomic_file(path) as tmp, open(tmp, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=cols)
+            w.writeheader()
+            for r in self.rows:
+                w.writerow(r)
         self.plot_log()
 
     def plot_log(self) -> None:
@@ -251,13 +244,8 @@ class Trainer:
         ax2.legend(loc="best", fontsize="small")
         fig.tight_layout()
         path = self.out_dir / "train_log.png"
-        tmp = path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex[:8]}.png")
-        try:
-            fig.savefig(tmp, dpi=100, metadata={"Software": None})
-            os.replace(tmp, path)
-        finally:
-            if tmp.exists():
-                tmp.unlink()
+        with atomic_file(path) as tmp:
+            fig.savefig(tmp, format="png", dpi=100, metadata={"Software": None})
 
     def run(self, config: dict) -> dict:
         from tqdm.auto import tqdm
