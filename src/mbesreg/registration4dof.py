@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, fields, replace
+from dataclasses import asdict, dataclass, fields, replace
 from typing import Any
 
 import numpy as np
@@ -174,20 +174,13 @@ class Ransac4DofParams:
     def _normalised(self) -> Ransac4DofParams:
         """These settings as the samplers use them: typed, with negative window / batch /
         round counts clipped to their least values."""
-        return Ransac4DofParams(
-            inlier_distance_m=float(self.inlier_distance_m),
-            confidence=float(self.confidence),
-            max_iterations=int(self.max_iterations),
-            checker_horizontal_m=float(self.checker_horizontal_m),
-            checker_vertical_m=float(self.checker_vertical_m),
-            min_separation_m=float(self.min_separation_m),
-            inlier_cell_m=float(self.inlier_cell_m),
-            guided=bool(self.guided),
-            partners_per_sample=int(self.partners_per_sample),
-            partner_candidates=max(0, int(self.partner_candidates)),
-            refine_iterations=max(0, int(self.refine_iterations)),
-            batch_size=max(1, int(self.batch_size)),
-            n_candidates=max(1, int(self.n_candidates)),
+        p = Ransac4DofParams.from_params(asdict(self))
+        return replace(
+            p,
+            partner_candidates=max(0, p.partner_candidates),
+            refine_iterations=max(0, p.refine_iterations),
+            batch_size=max(1, p.batch_size),
+            n_candidates=max(1, p.n_candidates),
         )
 
 
