@@ -1,87 +1,22 @@
-"""The paper's figures (mbesreg.figures) on synthetic summaries, a synthetic pair and cube."""
+"""The figures (mbesreg.figures) on a synthetic pair and cube; the plot styles and the
+significance matrices (mbesreg.significance). The summary figures: test_figures_summary.py."""
 
 from __future__ import annotations
 
-import zlib
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
 import zarr
-from matplotlib.colors import to_hex
 from matplotlib.figure import Figure
+from support import assert_written_twice_identically
 
 from mbesreg import figures
 from mbesreg.cube import write_cube
 from mbesreg.geometry import apply_transform, invert_transform, make_transform, rot_z
 from mbesreg.io.base import FileInfo, PingBlock, Reader
-from mbesreg.metrics import feature_sweep_columns, metric_columns
 from mbesreg.plotstyle import KNOWN_STYLES, effective_overlap_label, method_styles
-from mbesreg.tables import summary_table
-
-METHODS = ["gicp", "fpfh", "custom", "gt", "null"]
-LEVELS = [0.2, 0.6, 1.0]
-
-# ---------------------------------------------------------------------------------------------
-# Synthetic summary
-
-
-def _group(method: str, r: float, n: int = 4):
-    rng = np.random.default_rng(zlib.crc32(f"{method}:{r}".encode()))
-    df = pd.DataFrame({c: np.zeros(n) for c in metric_columns(True)})
-    good = method != "null"
-    df["success"] = [True] * (n - 1) + [method in ("gt", "null") or r > 0.5]
-    df["recalled"] = good
-    df["rre_deg"] = 0.0 if method == "gt" else rng.uniform(0, 4, n)
-    df["rte_m"] = 0.0 if method == "gt" else rng.uniform(0, 8, n)
-    df["consistency"] = {"gt": 0.5, "null": 20.0}.get(method, 1.0 + (1 - r))
-    df["hit_by_both"] = 0.5 * r
-    df["hit_by_one"] = 0.9
-    df["predicted_overlap"] = df["hit_by_both"]
-    if method == "fpfh":
-        df["fmr"] = [1.0, 1.0, 0.0, float(r > 0.3)]
-        df["ir"] = 0.1
-    else:
-        for c in ["fmr", "ir", *feature_sweep_columns()]:
-            df[c] = np.nan
-    df.insert(0, "pair_id", [f"test-{r:.1f}-{i:05d}" for i in range(n)])
-    pred = pd.DataFrame({"pair_id": df["pair_id"], "runtime_s": 0.1, "status": "ok"})
-    return (method, "test", r, df, pred)
-
-
-@pytest.fixture(scope="module")
-def summary() -> pd.DataFrame:
-    return summary_table([_group(m, r) for m in METHODS for r in LEVELS], methods=METHODS)
-
-
-def _legend_labels(fig: Figure) -> list[str]:
-    return [t.get_text() for leg in fig.legends for t in leg.get_texts()]
-
-
-def _line_colors(fig: Figure) -> dict[str, str]:
-    return {
-        line.get_label(): to_hex(line.get_color()) for ax in fig.axes for line in ax.get_lines()
-    }
-
-
-def _assert_written_twice_identically(write, tmp_path: Path, min_png: int = 5000) -> None:
-    """``write(png, pdf)`` twice: non-trivial files with identical bytes."""
-    out = []
-    for run in ("a", "b"):
-        png, pdf = tmp_path / run / "fig.png", tmp_path / run / "fig.pdf"
-        png.parent.mkdir(parents=True, exist_ok=True)
-        write(png, pdf)
-        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-        assert pdf.read_bytes()[:5] == b"%PDF-"
-        assert png.stat().st_size > min_png
-        assert pdf.stat().st_size > 3000
-        out.append((png.read_bytes(), pdf.read_bytes()))
-    assert out[0][0] == out[1][0], "PNG differs between renders"
-    assert out[0][1] == out[1][1], "PDF differs between renders"
-    assert b"CreationDate" not in out[0][1]
-    assert b"Matplotlib" not in out[0][1]
-
 
 # ---------------------------------------------------------------------------------------------
 # Styles
@@ -101,126 +36,6 @@ def test_method_styles_fixed_and_fallback():
     assert len(set(colors)) == len(colors)
     assert effective_overlap_label(0.6) == "30 %"
     assert effective_overlap_label([1.0, 0.2]) == ["50 %", "10 %"]
-
-
-# ---------------------------------------------------------------------------------------------
-# Summary figures
-
-
-def test_consistency_figure(summary, tmp_path):
-    fig = figures.plot_consistency(summary)
-    axes = [ax for ax in fig.axes if ax.get_lines()]
-    assert len(axes) == 3
-    assert [ax.get_ylabel() for ax in axes] == [
-        "Consistency error (m)",
-        "Predicted overlap (%)",
-        "Success rate (%)",
-    ]
-    for ax in axes:
-        assert ax.get_xlabel() == "Effective overlap (%)"
-        lo, hi = ax.get_xlim()
-        assert lo > hi  # 50 -> 10 %
-        assert list(ax.get_xticks()) == [50, 30, 10]
-        for line in ax.get_lines():  # points offset from their level stay inside the axis
-            assert (hi < line.get_xdata()).all() and (line.get_xdata() < lo).all()
-    assert _legend_labels(fig) == ["GICP", "FPFH", "custom", "GT", "Null (identity)"]
-    gt_line = next(line for line in axes[0].get_lines() if line.get_label() == "GT")
-    assert gt_line.get_linestyle() == "--"
-    assert to_hex(gt_line.get_color()) == "#000000"
-    succ = next(line for line in axes[2].get_lines() if line.get_label() == "GICP")
-    # each method's points sit a fixed offset off the level: (k - 2) / 5 * 0.4 * 20 for the
-    # k-th of 5 methods with levels 20 points apart, GICP first
-    np.testing.assert_allclose(succ.get_xdata(), np.array([50, 30, 10]) - 3.2)
-    np.testing.assert_allclose(succ.get_ydata(), [100, 100, 75])
-    # its error bars are the 95 % intervals: at 10 %, 3 of 4 successful -> [22.7, 100] %
-    segments = [seg for c in axes[2].collections for seg in c.get_segments()]
-    bar = next(seg for seg in segments if np.allclose(seg[:, 0], 6.8))
-    np.testing.assert_allclose(sorted(bar[:, 1]), [22.69, 100.0], atol=0.01)
-    ovl = next(line for line in axes[1].get_lines() if line.get_label() == "FPFH")
-    np.testing.assert_allclose(ovl.get_ydata(), [50, 30, 10])
-    _assert_written_twice_identically(
-        lambda png, pdf: figures.write_consistency_figure(summary, png, pdf), tmp_path
-    )
-
-
-def test_transformation_figure_and_csv_input(summary, tmp_path):
-    csv = tmp_path / "summary.csv"
-    summary.to_csv(csv, index=False, lineterminator="\n")
-    fig = figures.plot_transformation(csv)  # a summary.csv path works too
-    axes = [ax for ax in fig.axes if ax.get_lines()]
-    assert [ax.get_ylabel() for ax in axes] == [
-        "Registration recall (%)",
-        "Mean RRE (deg)",
-        "Mean RTE (m)",
-    ]
-    assert "Null (identity)" in _legend_labels(fig)  # read back as a name, not NaN
-    rec = next(line for line in axes[0].get_lines() if line.get_label() == "GICP")
-    np.testing.assert_allclose(rec.get_ydata(), 100 * summary.query("method == 'gicp'")["recall"])
-    fig_all = figures.plot_transformation(summary, recall_column="recall_all")
-    rec_all = next(line for line in fig_all.axes[0].get_lines() if line.get_label() == "GICP")
-    np.testing.assert_allclose(rec_all.get_ydata(), [100, 100, 75])
-    with pytest.raises(ValueError, match="recall_column"):
-        figures.plot_transformation(summary, recall_column="rre")
-    _assert_written_twice_identically(
-        lambda png, pdf: figures.write_transformation_figure(summary, png, pdf), tmp_path
-    )
-
-
-def test_correspondence_figure_only_feature_methods(summary, tmp_path):
-    fig = figures.plot_correspondence(summary)
-    assert _legend_labels(fig) == ["FPFH"]  # methods without FMR data are left out
-    (line,) = fig.axes[0].get_lines()
-    np.testing.assert_allclose(line.get_ydata(), [75, 75, 50])
-    assert fig.axes[0].get_ylabel() == "FMR (%)"
-    # the feature method keeps its colour across figures
-    assert _line_colors(fig)["FPFH"] == _line_colors(figures.plot_consistency(summary))["FPFH"]
-    _assert_written_twice_identically(
-        lambda png, pdf: figures.write_correspondence_figure(summary, png, pdf), tmp_path
-    )
-
-
-def test_correspondence_figure_without_feature_method(summary, tmp_path):
-    no_feat = summary[summary["method"] != "fpfh"]
-    fig = figures.plot_correspondence(no_feat)
-    assert fig.legends == []
-    assert fig.axes[0].get_lines() == []
-    assert any("no feature-based method" in t.get_text() for t in fig.axes[0].texts)
-    figures.save_figure(fig, tmp_path / "c.png", tmp_path / "c.pdf")
-    assert (tmp_path / "c.png").stat().st_size > 1000
-
-
-def test_split_selection(summary):
-    two = pd.concat([summary, summary.assign(split="val")], ignore_index=True)
-    fig = figures.plot_consistency(two)  # several splits: test by default
-    assert "test split" in fig.get_suptitle()
-    assert "val split" in figures.plot_consistency(two, split="val").get_suptitle()
-    with pytest.raises(ValueError, match="not in the summary"):
-        figures.plot_consistency(summary, split="train")
-    with pytest.raises(ValueError, match="several splits"):
-        figures.plot_consistency(two[two["split"] == "val"].assign(split="x").pipe(
-            lambda d: pd.concat([d, d.assign(split="y")])))  # fmt: skip
-    # a method order restricts and orders the lines
-    fig = figures.plot_consistency(summary, methods=["null", "gicp"])
-    assert _legend_labels(fig) == ["Null (identity)", "GICP"]
-
-
-def test_summary_figures_show_the_pooled_terrain(summary):
-    # a per-terrain copy whose values differ: the figures draw the pooled rows by default
-    two = pd.concat(
-        [
-            summary,
-            summary.assign(
-                terrain="rocky", success_rate=0.0, success_rate_ci_low=0.0, success_rate_ci_high=0.2
-            ),
-        ],
-        ignore_index=True,
-    )
-    fig = figures.plot_consistency(two)
-    succ = next(line for line in fig.axes[2].get_lines() if line.get_label() == "GICP")
-    np.testing.assert_allclose(succ.get_ydata(), [100, 100, 75])
-    fig = figures.plot_consistency(two, terrain="rocky")
-    succ = next(line for line in fig.axes[2].get_lines() if line.get_label() == "GICP")
-    np.testing.assert_allclose(succ.get_ydata(), [0, 0, 0])
 
 
 # ---------------------------------------------------------------------------------------------
@@ -266,7 +81,7 @@ def test_significance_matrix_and_figure(tmp_path):
     assert "McNemar" in fig.get_suptitle()
     with pytest.raises(ValueError, match="metric"):
         plot_significance(comp, metric="fmr")
-    _assert_written_twice_identically(
+    assert_written_twice_identically(
         lambda png, pdf: write_significance_figure(comp, png, pdf), tmp_path, min_png=3000
     )
 
@@ -351,7 +166,7 @@ def test_example_pair_figure(pair_files, tmp_path):
     assert any(t.startswith("GT: RRE 0.00 deg, RTE 0.00 m") for t in titles)
     cbars = [ax for ax in fig.axes if ax.get_ylabel() == "Consistency error (m)"]
     assert len(cbars) == 4
-    _assert_written_twice_identically(
+    assert_written_twice_identically(
         lambda png, pdf: figures.write_example_pair_figure(
             pairs,
             clouds,
@@ -508,7 +323,7 @@ def test_trajectory_figure(cube_path, tmp_path):
     assert rect.get_x() == pytest.approx(track.area[0] - 460_000.0)
     assert [t.get_text() for t in ax.get_legend().get_texts()] == ["test area (± 100 m)"]
     assert fig.axes[1].get_ylabel() == "Seafloor depth (m)"
-    _assert_written_twice_identically(
+    assert_written_twice_identically(
         lambda png, pdf: figures.write_trajectory_figure(cube_path, png, pdf, every=5), tmp_path
     )
 
@@ -523,7 +338,7 @@ def test_methods_with_identical_features_share_one_tsne(pair_files, monkeypatch)
         calls.append(1)
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(figures, "tsne_of_features", counting)
+    monkeypatch.setattr(figures.example_pair, "tsne_of_features", counting)
 
     def other(points):
         return np.tanh(_simple_features(points) ** 2)

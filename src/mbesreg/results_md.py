@@ -14,7 +14,9 @@ Two optional parts of the summary are used where present:
 * **intervals**: for a column ``c``, the columns ``c_ci_low`` and ``c_ci_high`` make each
   cell ``value [low, high]`` (the value alone where both bounds are missing);
 * **terrain**: a ``terrain`` key column splits the page into one section per terrain, in
-  the order of the table's rows.
+  the order of the table's rows; with several terrains the page opens with each method's
+  recall over all levels per terrain and pooled (:mod:`mbesreg.terrain_recall`, from the
+  run's per-pair metrics and pairs tables).
 
 Without them the page has one section and plain values.
 """
@@ -31,6 +33,7 @@ import pandas as pd
 
 from ._atomic import atomic_file
 from .tables import read_summary
+from .terrain_recall import ALL, TerrainRecallError, terrain_recall
 
 __all__ = [
     "FIGURES",
@@ -46,8 +49,10 @@ __all__ = [
 #: The run's figures linked from the page, in order: (file stem, caption).
 FIGURES: tuple[tuple[str, str], ...] = (
     ("transformation", "Recall, RRE and RTE against effective overlap"),
+    ("recall", "Recall of every method per level and terrain, with its 95 % interval"),
     ("consistency", "Consistency error, predicted overlap and success rate"),
     ("correspondence", "Feature match recall of the feature-based methods"),
+    ("registrability", "Recall against the registrability of the pairs"),
     ("significance", "Paired tests: which method recalls significantly more pairs than which"),
     ("example_pair", "One pair: each method's prediction and consistency-error map"),
     ("trajectory", "The survey track"),
@@ -213,16 +218,49 @@ def _read(summary_path: Path, split: str) -> pd.DataFrame:
     return rows.reset_index(drop=True)
 
 
-def _section(df: pd.DataFrame, level: str) -> list[str]:
+def _section(df: pd.DataFrame, level: str, columns: Sequence[str] | None = None) -> list[str]:
     out = []
     for h in HEADLINE:
+        if columns is not None and h.column not in columns:
+            continue
         table = level_table(
             df, h.column, scale=h.scale, fmt=h.fmt, only_with_values=h.only_with_values
         )
         if table:
             out += [f"{level} {h.title}", "", h.note, "", table]
+    if columns is not None:
+        return out
     note = "Recall over all pairs; RRE and RTE over the recalled pairs; runtime over all pairs."
     return [*out, f"{level} Per method over all levels", "", note, "", overall_table(df)]
+
+
+def _terrain_section(results: Path, split: str, df: pd.DataFrame) -> list[str]:
+    """Recall over all levels per terrain and pooled (:mod:`mbesreg.terrain_recall`), where
+    the summary holds several terrains; nothing for one terrain."""
+    if "terrain" not in df.columns or len({t for t in df["terrain"] if t != ALL}) < 2:
+        return []
+    head = "## Recall over all levels, per terrain (%)"
+    if not (results / "metrics").is_dir():
+        return [head, "", f"Needs the run's per-pair metrics: no folder {results / 'metrics'}.", ""]
+    try:
+        tr = terrain_recall(results, _methods(df), split=split)
+    except TerrainRecallError as e:
+        raise ResultsPageError(str(e)) from e
+    terrains = list(dict.fromkeys(tr["terrain"]))
+    n_of = tr.drop_duplicates("terrain").set_index("terrain")["n_pairs"]
+    header = ["method", *(f"{t} ({n_of[t]})" for t in terrains)]
+    body = []
+    for method, rows in tr.groupby("method", sort=False):
+        by = rows.set_index("terrain")
+        body.append(
+            [f"`{method}`", *(_cell(by.loc[t], "recall_all", 100.0, "{:.1f}") for t in terrains)]
+        )
+    note = (
+        "Pairs recalled over all levels, over all pairs (a failed pair counts as a miss), "
+        "with the 95 % interval of a cluster bootstrap over blocks of neighbouring source "
+        "submaps (never narrower than Wilson's); in brackets in the header, the pairs."
+    )
+    return [head, "", note, "", _markdown_table(header, body)]
 
 
 def _link(target: Path, base: Path) -> str:
@@ -236,6 +274,7 @@ def results_markdown(
     figures: str | Path | None = None,
     base: str | Path = ".",
     command: str | None = None,
+    columns: Sequence[str] | None = None,
 ) -> str:
     """The results page of one run, as Markdown text (ends with a newline).
 
@@ -246,10 +285,20 @@ def results_markdown(
             figure of :data:`FIGURES` found there as ``<stem>.png`` is linked, in that order.
         base: the folder the page will be in; figure links are relative to it.
         command: the command line recorded in the page's first line (default: none).
+        columns: only the per-level tables of these :data:`HEADLINE` columns (in that
+            table's order), without the per-method table and the figures (default: the
+            whole page).
 
     Raises:
-        ResultsPageError: no summary table, a column missing, no row of ``split``.
+        ResultsPageError: no summary table, a column missing, no row of ``split``, a
+            column that is not a headline column.
     """
+    known = [h.column for h in HEADLINE]
+    unknown = [c for c in columns or () if c not in known]
+    if unknown:
+        raise ResultsPageError(
+            f"no headline table {', '.join(unknown)} (one of: {', '.join(known)})"
+        )
     results = Path(results)
     summary_path = results / "tables" / "summary.csv"
     df = _read(summary_path, split)
@@ -275,13 +324,17 @@ def results_markdown(
             "(its `_ci_low` and `_ci_high` columns).",
             "",
         ]
+    if columns is None:
+        out += _terrain_section(results, split, df)
     if "terrain" in df.columns:
         for terrain in dict.fromkeys(df["terrain"]):
             out += [f"## Terrain `{terrain}`", ""]
-            out += _section(df[df["terrain"] == terrain].reset_index(drop=True), "###")
+            out += _section(df[df["terrain"] == terrain].reset_index(drop=True), "###", columns)
     else:
-        out += _section(df, "##")
+        out += _section(df, "##", columns)
     found = [(stem, cap) for stem, cap in FIGURES if (fig_dir / f"{stem}.png").is_file()]
+    if columns is not None:
+        found = []
     if found:
         out += ["## Figures", ""]
         for stem, caption in found:
@@ -296,13 +349,15 @@ def write_results_markdown(
     split: str = "test",
     figures: str | Path | None = None,
     command: str | None = None,
+    columns: Sequence[str] | None = None,
 ) -> str:
     """Write :func:`results_markdown` to ``out`` (atomically; links relative to its folder).
 
     Returns the text. Nothing is written when the page cannot be made.
     """
     out = Path(out)
-    text = results_markdown(results, split=split, figures=figures, base=out.parent, command=command)
+    text = results_markdown(results, split=split, figures=figures, base=out.parent,
+                            command=command, columns=columns)  # fmt: skip
     with atomic_file(out) as tmp:
         Path(tmp).write_text(text, encoding="utf-8", newline="\n")
     return text
