@@ -314,3 +314,5 @@ def test_params_and_keyword_overrides_give_the_same_result():
         assert a[2] == x[2]
     with pytest.raises(TypeError):
         ransac_4dof(src, ref, cs, cr, rng=5, inlier_distance=1.0)
+    with pytest.raises(TypeError):  # an unknown name is refused before the inputs are read
+        ransac_4dof(src, ref, [0, len(src)], [0, 1], rng=5, inlier_distance=1.0)

@@ -462,6 +462,7 @@ def ransac_4dof(
         no sample passed the checker), the (K,) boolean inlier mask of the correspondences
         under it, and the number of minimal samples drawn (checker-rejected ones included).
     """
+    p = replace(params or Ransac4DofParams(), **overrides)  # an unknown name: TypeError first
     pts_s = np.asarray(points_src, dtype=np.float64)
     pts_r = np.asarray(points_ref, dtype=np.float64)
     cs = np.asarray(corr_src, dtype=np.int64).reshape(-1)
@@ -474,7 +475,6 @@ def ransac_4dof(
         min(cs.min(), cr.min()) < 0 or cs.max() >= len(pts_s) or cr.max() >= len(pts_r)
     ):
         raise IndexError("a correspondence index is out of range")
-    p = replace(params or Ransac4DofParams(), **overrides)
     if not 0.0 <= p.confidence <= 1.0:
         raise ValueError(f"confidence must lie in [0, 1], got {p.confidence}")
     if p.inlier_distance_m <= 0 or p.max_iterations < 1 or p.partners_per_sample < 1:
