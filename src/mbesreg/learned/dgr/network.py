@@ -43,11 +43,13 @@ import numpy as np
 import torch
 from torch import nn
 
+from mbesreg.metrics.features import nearest_rows_torch
+from mbesreg.registration_open3d import icp_point_to_point, ransac_open3d
+
 from ..checkpoint import model_voxel_size
 from ..data import Voxels
 from ..fcgf.network import FCGF_PROFILES, ResUNet, build_fcgf, extract_features, model_device
 from ..losses import weighted_procrustes
-from ..ransac import feature_nearest_neighbours, icp_point_to_point, ransac_on_correspondences
 from ..sparse import HYPERCROSS, HYPERCUBE, SparseTensor
 
 __all__ = [
@@ -204,7 +206,7 @@ def putative_correspondences(
     """Steps 1-2 of DGR: FCGF features and one feature-space NN per source voxel."""
     vs, fs = extract_features(fcgf, points_src, voxel_size)
     vr, fr = extract_features(fcgf, points_ref, voxel_size)
-    nn_idx = feature_nearest_neighbours(fs, fr).cpu().numpy()
+    nn_idx = nearest_rows_torch(fs, fr).cpu().numpy()
     return Putative(vs, vr, fs, fr, np.arange(len(vs), dtype=np.int64), nn_idx.astype(np.int64))
 
 
@@ -327,9 +329,8 @@ def register_dgr(
     Procrustes ran, ``"safeguard"`` when the safeguard RANSAC ran), ``wsum``,
     ``n_correspondences``, ``putative`` (the :class:`Putative`, for the caller's metrics),
     and diagnostics (``refine``, ``icp_fitness``, ``icp_inlier_rmse``,
-    ``safeguard_iterations`` (the samples drawn), ...). ``seed`` seeds the 4-DoF safeguard
-    (Open3D's RANSAC draws from Open3D's global generator: seed it with
-    :func:`mbesreg.learned.ransac.seed_open3d`).
+    ``safeguard_iterations`` (the samples drawn), ...). ``seed`` seeds the safeguard, either
+    one (Open3D's by :func:`mbesreg.registration_open3d.seed_open3d`).
     """
     p = {**DGR_REGISTRATION_DEFAULTS, **(params or {})}
     unknown = set(p) - set(DGR_REGISTRATION_DEFAULTS)
@@ -399,15 +400,18 @@ def register_dgr(
         T[:3, 3] = t_np
         out["status"] = "ok"
     elif p["safeguard_method"] == "4dof":
-        from mbesreg.registration4dof import ransac_4dof
+        from mbesreg.registration4dof import Ransac4DofParams, ransac_4dof
 
+        settings = Ransac4DofParams(
+            inlier_distance_m=float(p["safeguard_distance_m"]),
+            max_iterations=int(p["safeguard_iterations"]),
+        )
         T, mask, n_iter = ransac_4dof(
             putative.vox_src.points,
             putative.vox_ref.points,
             putative.idx_src,
             putative.idx_ref,
-            inlier_distance_m=float(p["safeguard_distance_m"]),
-            max_iterations=int(p["safeguard_iterations"]),
+            settings,
             rng=np.random.default_rng(int(seed)),
         )
         out["status"] = "safeguard"
@@ -419,10 +423,11 @@ def register_dgr(
         if checkers is None:
             checkers = _profile_default_checkers(getattr(model, "profile", "tiny"))
         corr = np.stack([putative.idx_src, putative.idx_ref], axis=1)
-        res = ransac_on_correspondences(
+        res = ransac_open3d(
             putative.vox_src.points,
             putative.vox_ref.points,
-            corr,
+            correspondences=corr,
+            seed=seed,
             distance_m=float(p["safeguard_distance_m"]),
             ransac_n=int(p["safeguard_ransac_n"]),
             iterations=int(p["safeguard_iterations"]),
