@@ -65,7 +65,7 @@ def test_stage_and_method_sums_by_hand(tmp_path):
     ]
     # metrics: one job without a CPU figure (NA) adds nothing to the sum
     assert st.loc["metrics", "cpu_s"] == 11.0 and st.loc["metrics", "jobs"] == 2
-    assert st.index[0] == "predict_shard"  # most CPU first
+    assert st.index[0] == "predict_shard"  # most wall seconds first
     mc = method_cost(jobs)
     assert [(r.stage, r.unit, r.cpu_s) for r in mc.itertuples()] == [
         ("predict_shard", "gicp", 177.0),
@@ -110,12 +110,14 @@ def test_results_page_ends_with_the_cost_tables(tmp_path):
     _write_benchmarks(run)
     text = results_markdown(run)
     cost = text[text.index("## What this run cost") :]
-    # 28 + 98 + 79 + 39 + 58 + 11 + 4 CPU s over 8 jobs
-    assert "317 s in all over 8 jobs" in cost
-    assert "| `predict_shard` | 3 | 216 | 220 | 2,000 |" in cost
-    # gicp's 177 CPU s over its 16 pairs; the descriptor jobs have no per-pair figure
-    assert "| `gicp` | 2 | 177 | 11.06 |" in cost
-    assert "| descriptors `predator` | 1 | 58 | – |" in cost
+    # 30 + 100 + 80 + 40 + 60 + 12 + 0.4 + 5 wall s (0.09 core-hours); 28 + 98 + 79 + 39 + 58
+    # + 11 + 4 CPU s over 8 jobs
+    assert "8 jobs, 327 job-seconds of wall time in all (0.09 core-hours" in cost
+    assert "317 s of CPU as Snakemake sampled it" in cost
+    assert "| `predict_shard` | 3 | 220 | 216 | 2,000 |" in cost
+    # gicp's 180 wall s over its 16 pairs; the descriptor jobs have no per-pair figure
+    assert "| `gicp` | 2 | 180 | 11.25 | 177 |" in cost
+    assert "| descriptors `predator` | 1 | 60 | – | 58 |" in cost
 
 
 def test_results_page_names_a_bad_benchmark_file(tmp_path):

@@ -276,7 +276,8 @@ def _cost_section(results: Path, df: pd.DataFrame) -> list[str]:
         raise ResultsPageError(str(e)) from e
     if jobs.empty:
         return []
-    total = float(jobs["cpu_s"].sum(min_count=1))
+    wall = float(jobs["wall_s"].sum(min_count=1))
+    cpu = float(jobs["cpu_s"].sum(min_count=1))
     pooled = (
         df[df["terrain"] == ALL] if "terrain" in df.columns and (df["terrain"] == ALL).any() else df
     )
@@ -284,30 +285,35 @@ def _cost_section(results: Path, df: pd.DataFrame) -> list[str]:
     out = [
         "## What this run cost",
         "",
-        f"CPU seconds (user + system) of every job, from Snakemake's benchmark files "
-        f"(`{(results / 'benchmarks').as_posix()}`): {total:,.0f} s in all over "
-        f"{len(jobs)} jobs. Wall seconds are summed over a stage's jobs, which run side by "
-        "side on several cores: they are not the run's elapsed time.",
+        f"Seconds of every job, from Snakemake's benchmark files "
+        f"(`{(results / 'benchmarks').as_posix()}`): {len(jobs)} jobs, {wall:,.0f} job-seconds "
+        f"of wall time in all ({wall / 3600:.2f} core-hours: every job runs one thread; jobs "
+        f"run side by side, so this is not the run's elapsed time), {cpu:,.0f} s of CPU as "
+        "Snakemake sampled it (a lower bound: it misses up to 30 s at the end of each job; "
+        "where the wall seconds exceed the CPU by far on long jobs, the jobs shared a core).",
         "",
     ]
     rows = [
-        [f"`{r.stage}`", str(r.jobs), f"{r.cpu_s:,.0f}", f"{r.wall_s:,.0f}", f"{r.max_rss_mb:,.0f}"]
+        [f"`{r.stage}`", str(r.jobs), f"{r.wall_s:,.0f}", f"{r.cpu_s:,.0f}", f"{r.max_rss_mb:,.0f}"]
         for r in stage_cost(jobs).itertuples()
     ]
-    out += [_markdown_table(["stage", "jobs", "CPU (s)", "wall (s)", "max RSS (MB)"], rows)]
+    out += [_markdown_table(["stage", "jobs", "wall (s)", "CPU sampled (s)", "max RSS (MB)"], rows)]
     rows = []
     for r in method_cost(jobs).itertuples():
         n = int(n_pairs.get(r.unit, 0)) if r.stage == "predict_shard" else 0
-        per = f"{r.cpu_s / n:.2f}" if n and math.isfinite(r.cpu_s) else "–"
+        per = f"{r.wall_s / n:.2f}" if n and math.isfinite(r.wall_s) else "–"
         what = f"`{r.unit}`" if r.stage == "predict_shard" else f"descriptors `{r.unit}`"
-        rows.append([what, str(r.jobs), f"{r.cpu_s:,.0f}", per])
+        rows.append([what, str(r.jobs), f"{r.wall_s:,.0f}", per, f"{r.cpu_s:,.0f}"])
     if rows:
         out += [
             "Per method: its prediction jobs (the worker, its start and the registrations), and "
             "the descriptor jobs a model's methods share (computed once per pair; each method's "
             "runtime column still charges it the descriptor seconds of its pairs).",
             "",
-            _markdown_table(["prediction jobs of", "jobs", "CPU (s)", "CPU per pair (s)"], rows),
+            _markdown_table(
+                ["prediction jobs of", "jobs", "wall (s)", "wall per pair (s)", "CPU sampled (s)"],
+                rows,
+            ),
         ]
     return out
 

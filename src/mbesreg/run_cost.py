@@ -3,8 +3,11 @@ Snakemake writes beside the results (``<results>/benchmarks/**/*.tsv``, one per 
 
 Each file has one row per repetition (the workflow runs each job once) with, among others,
 ``s`` (the job's wall-clock seconds), ``max_rss`` (MB) and ``cpu_time`` (user + system
-seconds of the job's process tree, which includes the registration worker; Snakemake samples
-the tree, so a child that lives under a second may be missed). A job's stage is the first
+seconds of the job's process tree, the registration worker included). Snakemake samples the
+tree every second for the first 30 samples, then every 30 s, and keeps what the last sample
+saw: ``cpu_time`` misses up to 30 s at the end of each job, a lower bound (a 20-pair job of
+a minute may show half its CPU). The wall seconds are exact; a job runs one thread, so on
+an otherwise idle core they are its CPU seconds. A job's stage is the first
 folder under ``benchmarks/`` (``predict_shard``, ``descriptors``, ``metrics``, ...) or the
 file's stem for the stages with one job (``build_cube``, ``submaps``, ...); its ``unit`` is
 the method (``predict_shard/{method}/``, ``metrics/{method}.tsv``, ``train_model``), the
@@ -87,19 +90,19 @@ def _aggregate(jobs: pd.DataFrame, keys: list[str]) -> pd.DataFrame:
         wall_s=("wall_s", lambda s: float(s.sum(min_count=1))),
         max_rss_mb=("max_rss_mb", "max"),
     ).reset_index()
-    return out.sort_values(["cpu_s", *keys], ascending=[False, *([True] * len(keys))],
+    return out.sort_values(["wall_s", *keys], ascending=[False, *([True] * len(keys))],
                            na_position="last", kind="stable").reset_index(drop=True)  # fmt: skip
 
 
 def stage_cost(jobs: pd.DataFrame) -> pd.DataFrame:
     """Per stage: ``jobs``, ``cpu_s`` and ``wall_s`` (sums over its jobs) and ``max_rss_mb``
-    (the largest job), most CPU first."""
+    (the largest job), most wall seconds first."""
     return _aggregate(jobs, ["stage"])
 
 
 def method_cost(jobs: pd.DataFrame) -> pd.DataFrame:
     """Per method, its prediction jobs (``predict_shard``) and, as separate rows, the shared
     descriptor jobs (``descriptors``, unit = the descriptor set): ``stage``, ``unit``,
-    ``jobs``, ``cpu_s``, ``wall_s``, ``max_rss_mb``, most CPU first."""
+    ``jobs``, ``cpu_s``, ``wall_s``, ``max_rss_mb``, most wall seconds first."""
     sel = jobs[jobs["stage"].isin(["predict_shard", "descriptors"])]
     return _aggregate(sel, ["stage", "unit"])
