@@ -169,3 +169,66 @@ def test_nan_aggregates_have_nan_bounds():
     assert np.isnan(ci["rte_m_mean_ci_low"]) and np.isnan(ci["rte_m_mean_ci_high"])
     assert np.isnan(ci["fmr_ci_low"])  # no pair has feature correspondences
     assert ci["recall_ci_low"] == 0.0 and ci["recall_ci_high"] == pytest.approx(0.3903, abs=1e-4)
+
+
+# ---------------------------------------------------------------------------------------------
+# The stratified bootstrap (a pool of several terrains)
+
+
+def test_stratified_exact_rate_matches_enumeration():
+    # stratum 0: clusters (1/1, 0/1); stratum 1: (1/2, 2/2, 0/2). A resample draws 2 of
+    # stratum 0 and 3 of stratum 1: all 2^2 * 3^3 ordered draws are equally likely
+    xc, dc, st = (1, 0, 1, 2, 0), (1, 1, 2, 2, 2), (0, 0, 1, 1, 1)
+    rates = []
+    for a in product((0, 1), repeat=2):
+        for b in product((2, 3, 4), repeat=3):
+            draw = (*a, *b)
+            rates.append(sum(xc[i] for i in draw) / sum(dc[i] for i in draw))
+    w = np.full(len(rates), 1 / len(rates))
+    q = (0.025, 0.975)
+    expected = mid_quantiles(np.array([rates]), w, q)[:, 0]
+    assert exact_rate_bounds(xc, dc, q, st) == pytest.approx(tuple(expected))
+    # pooling the five clusters in one stratum is a different (wider) distribution
+    assert exact_rate_bounds(xc, dc, q) != pytest.approx(tuple(expected))
+    # the listed resamples are the same distribution: 3 * 10 outcomes
+    r = cluster_resamples(np.arange(5), strata=["a", "a", "b", "b", "b"])
+    assert r.exact and len(r.counts) == 30 and r.prob.sum() == pytest.approx(1.0)
+    np.testing.assert_array_equal(r.counts[:, :2].sum(axis=1), 2)
+    np.testing.assert_array_equal(r.counts[:, 2:].sum(axis=1), 3)
+    listed = (r.counts @ np.array(xc)) / (r.counts @ np.array(dc))
+    assert mid_quantiles(listed[None, :], r.prob, q)[:, 0] == pytest.approx(expected)
+
+
+def test_stratified_sampled_resamples_keep_each_stratum_size():
+    clusters = np.repeat(np.arange(20), 3)  # 20 clusters: too many outcomes, sampled
+    strata = np.where(clusters < 8, "glacial", "plain")
+    r = cluster_resamples(clusters, strata=strata)
+    assert not r.exact and r.counts.shape == (4000, 20)
+    np.testing.assert_array_equal(r.counts[:, :8].sum(axis=1), 8)
+    np.testing.assert_array_equal(r.counts[:, 8:].sum(axis=1), 12)
+    np.testing.assert_array_equal(r.cluster_strata, [0] * 8 + [1] * 12)
+    # without strata: the unstratified draws, as before strata existed
+    plain = cluster_resamples(clusters)
+    old = np.random.default_rng(0).multinomial(20, np.full(20, 1 / 20), size=4000)
+    np.testing.assert_array_equal(plain.counts, old)
+    with pytest.raises(ValueError, match="two strata"):
+        cluster_resamples([0, 0, 1], strata=["a", "b", "b"])
+    # a stratum of one cluster is drawn whole; none of two: no bootstrap
+    assert cluster_resamples([0, 1], strata=["a", "b"]) is None
+
+
+def test_stratified_pool_of_two_different_terrains_has_no_mixing_variance():
+    # terrain A: 10 blocks all recalled; terrain B: 10 blocks none. Unstratified, a
+    # resample's share of A's blocks varies, and so does the pooled rate; stratified, every
+    # resample holds 10 of each: the rate is 0.5 in all of them
+    df = _group([True] * 50 + [False] * 50)
+    blocks = pair_blocks(np.arange(100), 5)
+    strata = ["A"] * 50 + ["B"] * 50
+    pooled = summary_intervals(df, blocks, wilson_floor=False)
+    strat = summary_intervals(df, blocks, wilson_floor=False, strata=strata)
+    assert strat["recall_ci_low"] == strat["recall_ci_high"] == 0.5
+    assert pooled["recall_ci_low"] < 0.35 and pooled["recall_ci_high"] > 0.65
+    # with the Wilson floor the stratified interval is Wilson's for 50 of 100
+    floored = summary_intervals(df, blocks, strata=strata)
+    lo, hi = wilson_interval(50, 100)
+    assert (floored["recall_ci_low"], floored["recall_ci_high"]) == (lo, hi)

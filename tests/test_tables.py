@@ -395,3 +395,21 @@ def test_build_summary_reads_pairs_files_and_names_a_missing_pair(tmp_path):
                         ok[0].predictions_path, short)]  # fmt: skip
     with pytest.raises(ValueError, match=r"overlap~0\.2\.parquet.*not in .*short\.parquet"):
         build_summary(bad)
+
+
+def test_pooled_row_bootstrap_is_stratified_by_terrain():
+    # glacial: 10 blocks of 5 pairs, all recalled; plain: 10 blocks, none recalled. The
+    # pooled row's resamples hold 10 blocks of each terrain, so its recall is 0.5 in every
+    # one of them and its interval is the Wilson floor of 50 of 100
+    met, pred = _level(100, [True] * 50 + [False] * 50)
+    pairs = pd.DataFrame(
+        {
+            "pair_id": met["pair_id"],
+            "src_submap": [*range(50), *range(50)],
+            "terrain": ["glacial"] * 50 + ["plain"] * 50,
+        }
+    )
+    pooled = summary_table([("gicp", "test", 0.6, met, pred, pairs)]).iloc[0]
+    assert pooled["terrain"] == "all"
+    assert pooled["recall_all_ci_low"] == pytest.approx(0.4038, abs=1e-4)  # Wilson 50 / 100
+    assert pooled["recall_all_ci_high"] == pytest.approx(0.5962, abs=1e-4)

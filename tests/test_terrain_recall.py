@@ -75,3 +75,17 @@ def test_missing_files_and_pairs_are_named(tmp_path):
     pd.DataFrame({"pair_id": ["a"]}).to_parquet(run / "metrics" / "z.parquet")
     with pytest.raises(TerrainRecallError, match=r"z\.parquet: columns missing: split, success"):
         terrain_recall(run, ["z"])
+
+
+def test_rate_interval_stratified():
+    # two terrains of 10 clusters each, one all hits, one all misses: stratified, every
+    # resample's rate is 1/2 and the interval is Wilson's; unstratified it is wider
+    hit = np.array([1] * 20 + [0] * 20)
+    clusters = np.repeat(np.arange(20), 2)
+    strata = np.array(["a"] * 20 + ["b"] * 20)
+    w = wilson_interval(20, 40)
+    assert rate_interval(hit, clusters, strata=strata) == w
+    lo, hi = rate_interval(hit, clusters)
+    assert lo < w[0] and hi > w[1]
+    with pytest.raises(ValueError, match="two strata"):
+        rate_interval(hit, np.zeros(40), strata=strata)

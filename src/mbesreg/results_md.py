@@ -262,7 +262,8 @@ def _terrain_section(results: Path, split: str, df: pd.DataFrame) -> list[str]:
     note = (
         "Pairs recalled over all levels, over all pairs (a failed pair counts as a miss), "
         "with the 95 % interval of a cluster bootstrap over blocks of neighbouring source "
-        "submaps (never narrower than Wilson's); in brackets in the header, the pairs."
+        "submaps (never narrower than Wilson's; for `all`, stratified: each terrain resamples "
+        "its own blocks); in brackets in the header, the pairs."
     )
     return [head, "", note, "", _markdown_table(header, body)]
 

@@ -9,7 +9,8 @@ gives, per terrain and over all terrains (``all``), the pairs recalled over all 
 (a failed pair counts as a miss: the summary's ``recall_all``) with the interval of
 :mod:`mbesreg.metrics.intervals`: the exact cluster bootstrap over blocks of neighbouring
 source submaps (per survey block; the same block at every level is one cluster, since the
-pairs of all levels that start in it share its pings), never narrower than Wilson's.
+pairs of all levels that start in it share its pings), never narrower than Wilson's; the
+pooled rows' bootstrap is stratified by terrain (each terrain resamples its own blocks).
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ import pandas as pd
 from .metrics.intervals import (
     CONFIDENCE,
     DEFAULT_BLOCK_SUBMAPS,
+    cluster_strata,
     exact_rate_bounds,
     pair_blocks,
     wilson_interval,
@@ -39,23 +41,30 @@ class TerrainRecallError(ValueError):
 
 
 def rate_interval(
-    hit: np.ndarray, clusters: np.ndarray, confidence: float = CONFIDENCE
+    hit: np.ndarray,
+    clusters: np.ndarray,
+    confidence: float = CONFIDENCE,
+    strata: np.ndarray | None = None,
 ) -> tuple[float, float]:
     """95 % interval of ``mean(hit)`` (0/1 per pair): the exact cluster bootstrap over
-    ``clusters`` (one id per pair), widened to at least the Wilson interval of the count;
-    with the pairs in fewer than two clusters, the Wilson interval alone."""
+    ``clusters`` (one id per pair; stratified by ``strata``, a label per pair, when given),
+    widened to at least the Wilson interval of the count; with no stratum of two clusters,
+    the Wilson interval alone. Raises ValueError when a cluster lies in two strata."""
     hit = np.asarray(hit, dtype=np.int64)
     k, n = int(hit.sum()), len(hit)
     if n == 0:
         return float("nan"), float("nan")
     w_lo, w_hi = wilson_interval(k, n, confidence)
     ids, inverse = np.unique(np.asarray(clusters), return_inverse=True)
-    if len(ids) < 2:
+    inverse = inverse.ravel()
+    cs = cluster_strata(inverse, strata, len(ids))
+    if np.bincount(cs).max() < 2:
         return w_lo, w_hi
-    xc = np.bincount(inverse.ravel(), weights=hit, minlength=len(ids))
-    dc = np.bincount(inverse.ravel(), minlength=len(ids))
+    xc = np.bincount(inverse, weights=hit, minlength=len(ids))
+    dc = np.bincount(inverse, minlength=len(ids))
     q = ((1 - confidence) / 2, (1 + confidence) / 2)
-    lo, hi = exact_rate_bounds(tuple(int(v) for v in xc), tuple(int(v) for v in dc), q)
+    st = tuple(int(v) for v in cs) if cs.any() else None
+    lo, hi = exact_rate_bounds(tuple(int(v) for v in xc), tuple(int(v) for v in dc), q, st)
     return min(lo, w_lo), max(hi, w_hi)
 
 
@@ -117,7 +126,8 @@ def terrain_recall(
         terrain = m["terrain"].astype(str).to_numpy()
         for t in [*dict.fromkeys(terrain), ALL]:
             sel = np.ones(len(m), bool) if t == ALL else terrain == t
-            lo, hi = rate_interval(hit[sel], clusters[sel])
+            strata = terrain if t == ALL and len(set(terrain)) > 1 else None
+            lo, hi = rate_interval(hit[sel], clusters[sel], strata=strata)
             n, k = int(sel.sum()), int(hit[sel].sum())
             rows.append(
                 {"method": method, "terrain": t, "n_pairs": n, "n_recalled": k,

@@ -23,12 +23,22 @@ crosses into the next block; treating the blocks as independent is an approximat
 errs on the narrow side, one reason for the Wilson floor below. A resample draws as many
 blocks as there are, uniformly with replacement.
 
+**Strata.** An aggregate pooled over several seafloors (the summary's ``all`` rows, the
+pooled recall over all levels) comes from a fixed design: each seafloor contributes the
+pairs its blocks were cut for, and a resample of the whole pool would let one seafloor's
+share of the pairs vary, adding variance the design does not have. There the bootstrap is
+**stratified**: each stratum (a terrain) draws as many of its own blocks as it has, with
+replacement, independently of the others (``strata`` of :func:`cluster_resamples`,
+:func:`exact_rate_bounds`, :func:`summary_intervals`). A stratum of one block is then
+drawn whole every time and adds no spread.
+
 **Bootstrap distribution.** For a rate the cluster sums are small integers and the exact
 bootstrap distribution is computed (:func:`exact_rate_bounds`, a convolution): no
 resampling noise, no seed. For a mean it is the exact list of all resamples with their
 probabilities where there are at most :data:`DEFAULT_RESAMPLES` of them (up to 7
-clusters), else :data:`DEFAULT_RESAMPLES` random resamples with the fixed seed
-:data:`DEFAULT_SEED` (:func:`cluster_resamples`; the methods of one level share them).
+clusters; with strata, the product of each stratum's count), else
+:data:`DEFAULT_RESAMPLES` random resamples with the fixed seed :data:`DEFAULT_SEED`
+(:func:`cluster_resamples`; the methods of one level share them).
 
 **Interval.** The 2.5 and 97.5 % points of the bootstrap distribution, the percentile
 interval, read as mid-quantiles (:func:`mid_quantiles`: a statistic with few possible
@@ -69,6 +79,7 @@ __all__ = [
     "DEFAULT_SEED",
     "Resamples",
     "cluster_resamples",
+    "cluster_strata",
     "exact_rate_bounds",
     "interval_columns",
     "mid_quantiles",
@@ -223,12 +234,14 @@ class Resamples:
     (in sorted order of the ids) is drawn; ``prob`` (resamples,), each resample's
     probability (summing to 1); ``inverse`` (pairs,), each pair's cluster, so
     ``counts[:, inverse]`` is each pair's weight; ``exact``: the whole bootstrap
-    distribution rather than random draws."""
+    distribution rather than random draws; ``cluster_strata`` (clusters,) int64, the
+    stratum of each cluster (all 0 when the bootstrap is not stratified)."""
 
     counts: np.ndarray
     prob: np.ndarray
     inverse: np.ndarray
     exact: bool
+    cluster_strata: np.ndarray | None = None
 
 
 @lru_cache(maxsize=16)
@@ -244,28 +257,66 @@ def _all_resamples(g: int) -> tuple[np.ndarray, np.ndarray]:
     return counts, prob / prob.sum()
 
 
-def cluster_resamples(
-    clusters: Sequence | np.ndarray, resamples: int = DEFAULT_RESAMPLES, seed: int = DEFAULT_SEED
-) -> Resamples | None:
-    """The cluster bootstrap's resamples of a group; None with fewer than two clusters.
+def cluster_strata(
+    inverse: np.ndarray, strata: Sequence | np.ndarray | None, n_clusters: int
+) -> np.ndarray:
+    """Stratum code (0, 1, ... in order of first appearance) of each of ``n_clusters``
+    clusters, from each pair's cluster index ``inverse`` and stratum label ``strata``
+    (None: all 0). Raises ValueError when a cluster holds pairs of two strata."""
+    if strata is None:
+        return np.zeros(n_clusters, dtype=np.int64)
+    codes, _ = pd.factorize(np.asarray(strata))
+    if len(codes) != len(inverse):
+        raise ValueError(f"{len(codes)} strata for {len(inverse)} pairs")
+    out = np.full(n_clusters, -1, dtype=np.int64)
+    out[inverse] = codes
+    if (out[inverse] != codes).any():
+        raise ValueError("a cluster lies in two strata")
+    return out
 
-    Each resample draws as many clusters as there are, uniformly with replacement. Where
-    there are at most ``resamples`` distinct outcomes (``C(2g - 1, g)`` for ``g`` clusters:
-    up to 8 clusters with the default count) all of them are listed with their multinomial
-    probabilities, the exact bootstrap distribution; otherwise ``resamples`` random draws
-    (``numpy.random.default_rng(seed).multinomial``), each of probability 1 / resamples.
+
+def cluster_resamples(
+    clusters: Sequence | np.ndarray,
+    resamples: int = DEFAULT_RESAMPLES,
+    seed: int = DEFAULT_SEED,
+    strata: Sequence | np.ndarray | None = None,
+) -> Resamples | None:
+    """The cluster bootstrap's resamples of a group; None when no stratum has two clusters.
+
+    Each resample draws, in each stratum (one stratum when ``strata``, one label per pair,
+    is None), as many of its clusters as it has, uniformly with replacement. Where there
+    are at most ``resamples`` distinct outcomes (``C(2g - 1, g)`` for ``g`` clusters, the
+    product of these over strata: up to 8 clusters with the default count) all of them are
+    listed with their multinomial probabilities, the exact bootstrap distribution;
+    otherwise ``resamples`` random draws (``numpy.random.default_rng(seed).multinomial``
+    per stratum, in order of the strata's first appearance), each of probability
+    1 / resamples. Raises ValueError when a cluster holds pairs of two strata.
     """
     _, inverse = np.unique(np.asarray(clusters), return_inverse=True)
     inverse = inverse.ravel()
     g = int(inverse.max()) + 1 if len(inverse) else 0
-    if g < 2:
+    cs = cluster_strata(inverse, strata, g)
+    sizes = np.bincount(cs, minlength=int(cs.max()) + 1 if g else 0)
+    if g == 0 or sizes.max() < 2:
         return None
-    if comb(2 * g - 1, g) <= resamples:
-        counts, prob = _all_resamples(g)
-        return Resamples(counts, prob, inverse, True)
+    members = [np.flatnonzero(cs == s) for s in range(len(sizes))]
+    outcomes = np.prod([float(comb(2 * len(m) - 1, len(m))) for m in members])
+    if outcomes <= resamples:
+        counts = np.ones((1, g))
+        prob = np.ones(1)
+        for m in members:  # the cartesian product of the strata's exact distributions
+            c_s, p_s = _all_resamples(len(m))
+            rows = np.repeat(counts, len(p_s), axis=0)
+            rows[:, m] = np.tile(c_s, (len(counts), 1))
+            counts, prob = rows, np.repeat(prob, len(p_s)) * np.tile(p_s, len(prob))
+        if len(members) > 1:
+            prob = prob / prob.sum()
+        return Resamples(counts, prob, inverse, True, cs)
     rng = np.random.default_rng(seed)
-    counts = rng.multinomial(g, np.full(g, 1.0 / g), size=int(resamples)).astype(np.float64)
-    return Resamples(counts, np.full(len(counts), 1.0 / len(counts)), inverse, False)
+    counts = np.zeros((int(resamples), g))
+    for m in members:
+        counts[:, m] = rng.multinomial(len(m), np.full(len(m), 1.0 / len(m)), size=int(resamples))
+    return Resamples(counts, np.full(len(counts), 1.0 / len(counts)), inverse, False, cs)
 
 
 @lru_cache(maxsize=65536)
@@ -328,25 +379,35 @@ def mid_quantiles(stats: np.ndarray, prob: np.ndarray, probs: Sequence[float]) -
 
 @lru_cache(maxsize=65536)
 def exact_rate_bounds(
-    xc: tuple[int, ...], dc: tuple[int, ...], probs: tuple[float, ...]
+    xc: tuple[int, ...],
+    dc: tuple[int, ...],
+    probs: tuple[float, ...],
+    strata: tuple[int, ...] | None = None,
 ) -> tuple[float, ...]:
     """Mid-quantiles of the exact cluster-bootstrap distribution of ``sum(x) / sum(d)``.
 
     ``xc``, ``dc``: each cluster's sums (small non-negative integers: successes and
-    trials). A resample is ``g`` independent uniform draws of a cluster, so the resampled
-    ``(sum x, sum d)`` is the ``g``-fold convolution of the distribution of one draw: one
-    2-D FFT on a grid that holds every sum (so nothing wraps), raised to the power ``g``
-    and transformed back. Resamples with ``sum d = 0`` are left out (the rest renormalised);
-    the quantiles are those of :func:`mid_quantiles` (``numpy.interp`` of the distinct rates
-    at their mid-probabilities).
+    trials); ``strata``: each cluster's stratum (None: one). A resample is, in each stratum
+    of ``g_s`` clusters, ``g_s`` independent uniform draws of one of them, so the resampled
+    ``(sum x, sum d)`` is the convolution over strata of each stratum's ``g_s``-fold
+    convolution of one draw's distribution: 2-D FFTs on a grid that holds every sum (so
+    nothing wraps), each raised to its ``g_s``, multiplied and transformed back. Resamples
+    with ``sum d = 0`` are left out (the rest renormalised); the quantiles are those of
+    :func:`mid_quantiles` (``numpy.interp`` of the distinct rates at their
+    mid-probabilities).
     """
     x = np.asarray(xc, dtype=np.int64)
     d = np.asarray(dc, dtype=np.int64)
+    st = np.zeros(len(x), dtype=np.int64) if strata is None else np.asarray(strata, np.int64)
     g = len(x)
     shape = (g * int(x.max()) + 1, g * int(d.max()) + 1)
-    one = np.zeros(shape)
-    np.add.at(one, (x, d), 1.0 / g)
-    dist = np.fft.irfft2(np.fft.rfft2(one) ** g, s=shape)
+    spectrum = np.ones((shape[0], shape[1] // 2 + 1), dtype=np.complex128)
+    for s in np.unique(st):
+        sel = st == s
+        one = np.zeros(shape)
+        np.add.at(one, (x[sel], d[sel]), 1.0 / int(sel.sum()))
+        spectrum *= np.fft.rfft2(one) ** int(sel.sum())
+    dist = np.fft.irfft2(spectrum, s=shape)
     sx, sd = np.nonzero((dist > 1e-13) & (np.arange(shape[1]) > 0)[None, :])
     values, inverse = np.unique(sx / sd, return_inverse=True)
     mass = np.bincount(inverse.ravel(), weights=dist[sx, sd], minlength=len(values))
@@ -364,6 +425,7 @@ def summary_intervals(
     confidence: float = CONFIDENCE,
     weights: Resamples | None = None,
     wilson_floor: bool = True,
+    strata: Sequence | np.ndarray | None = None,
 ) -> dict[str, float]:
     """``<aggregate>_ci_low`` / ``_ci_high`` of every aggregate of :func:`interval_columns`.
 
@@ -378,6 +440,8 @@ def summary_intervals(
             on the clusters, resamples and seed: the methods of one level share them).
         wilson_floor: widen each rate's interval to at least Wilson's (False: the
             bootstrap percentile interval alone, to study it).
+        strata: a stratum label per pair (e.g. its terrain) for the stratified bootstrap;
+            None: one stratum. Ignored when ``weights`` are given (they carry their own).
 
     Returns:
         dict in :func:`interval_columns` order, low then high of each; see the module
@@ -389,7 +453,7 @@ def summary_intervals(
         ids = np.arange(n) if clusters is None else np.asarray(clusters)
         if len(ids) != n:
             raise ValueError(f"{len(ids)} cluster ids for {n} pairs")
-        weights = cluster_resamples(ids, resamples, seed)
+        weights = cluster_resamples(ids, resamples, seed, strata)
     with np.errstate(invalid="ignore", divide="ignore"):
         xs, ds = X.sum(axis=0), D.sum(axis=0)
         point = np.where(ds > 0, xs / ds, np.nan)
@@ -407,10 +471,12 @@ def summary_intervals(
         # an aggregate whose pairs (d > 0) lie in one cluster has nothing to resample
         spread = (dc > 0).sum(axis=0) >= 2
         exact = rate & np.isfinite(point) & spread  # rates: the exact distribution
+        cs = weights.cluster_strata
+        st = None if cs is None or not cs.any() else tuple(int(v) for v in cs)
         for j in np.flatnonzero(exact):
             xj = tuple(int(v) for v in np.rint(xc[:, j]))
             dj = tuple(int(v) for v in np.rint(dc[:, j]))
-            lo[j], hi[j] = exact_rate_bounds(xj, dj, q)
+            lo[j], hi[j] = exact_rate_bounds(xj, dj, q, st)
         sampled = np.flatnonzero(~rate & np.isfinite(point) & spread)
         if len(sampled):
             num = xc[:, sampled].T @ weights.counts.T  # (aggregates, resamples)

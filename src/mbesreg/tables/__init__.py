@@ -26,8 +26,10 @@ Columns of the summary (:func:`summary_table_columns`):
 **Terrain.** ``terrain`` is the ``terrain`` column of ``pairs.parquet``; pairs files without
 it are one terrain named ``all``. A (split, level) whose pairs hold several terrains gives a
 row per terrain and a pooled row, terrain ``all`` (the name is reserved for the pool);
-with one terrain there is only its row. :func:`select_terrain` picks the pooled rows (or
-those of the only terrain) for tables and figures that show one terrain.
+with one terrain there is only its row. The pooled row's bootstrap is stratified by terrain
+(each terrain resamples its own blocks: the design fixes how many pairs each contributes).
+:func:`select_terrain` picks the pooled rows (or those of the only terrain) for tables and
+figures that show one terrain.
 
 Rows are sorted by split (train, val, test, then any other name alphabetically), terrain
 (``all`` first, then alphabetically), method in the order given, overlap descending (50 ->

@@ -87,6 +87,7 @@ def summarize_entry(
     *,
     resamples: int = DEFAULT_RESAMPLES,
     seed: int = DEFAULT_SEED,
+    strata: np.ndarray | None = None,
     _resamples_cache: dict | None = None,
 ) -> dict:
     """Aggregates of one (method, split, level): :func:`mbesreg.metrics.summarize`, runtimes
@@ -100,6 +101,8 @@ def summarize_entry(
         clusters: the bootstrap cluster of each row of ``metrics_df`` (:func:`pair_clusters`);
             None: every pair its own.
         resamples, seed: of :func:`mbesreg.metrics.intervals.summary_intervals`.
+        strata: a stratum label per row (the terrain of a pooled row) for the stratified
+            bootstrap; None: one stratum.
 
     Returns:
         dict keyed by :func:`mbesreg.metrics.summary_columns` then :data:`RUNTIME_COLUMNS`,
@@ -126,10 +129,11 @@ def summarize_entry(
     ids = np.arange(len(metrics_df)) if clusters is None else np.asarray(clusters)
     weights = None
     if len(ids):
-        key = ids.tobytes()
+        codes = None if strata is None else pd.factorize(np.asarray(strata))[0]
+        key = (ids.tobytes(), None if codes is None else codes.tobytes())
         cache = {} if _resamples_cache is None else _resamples_cache
         if key not in cache:
-            cache[key] = cluster_resamples(ids, resamples, seed)
+            cache[key] = cluster_resamples(ids, resamples, seed, codes)
         weights = cache[key]
     out.update(
         summary_intervals(metrics_df, ids, rt, resamples=resamples, seed=seed, weights=weights)
@@ -298,6 +302,7 @@ def summary_table(
                     clusters[sel],
                     resamples=resamples,
                     seed=seed,
+                    strata=terrain if t == ALL_TERRAINS and len(names) > 1 else None,
                     _resamples_cache=cache,
                 )
                 rows.append(
