@@ -188,6 +188,21 @@ def test_real_r2sonic_config_resolves_to_its_hand_scaled_numbers():
     assert method_params(cfg, "icp_p2p")["estimation"] == "point_to_point"
 
 
+def test_real_r2sonic_config_runs_every_default_method_on_its_test_block():
+    default, r2 = _raw(DEFAULT), _raw(R2SONIC)
+    assert list(r2["methods"]) == list(default["methods"])
+    classical = {"null", "gt", "icp_p2p", "icp_p2plane", "gicp", "gicp_small", "fpfh", "fpfh_4dof"}
+    for name, spec in default["methods"].items():
+        if name not in classical:  # learned and two-stage: the default's, zoo weights included
+            assert r2["methods"][name] == spec, name
+    cfg = _resolved(r2)
+    assert cfg["benchmark"]["splits"] == ["test"]
+    # test, val and train blocks of the one file, at least a submap (100 pings) apart
+    assert cfg["survey"]["ping_splits"] == {"test": [0, 300], "val": [400, 580],
+                                            "train": [680, 923]}  # fmt: skip
+    assert "splits" not in r2["survey"]
+
+
 FAKE_LEARNED = textwrap.dedent(
     '''
     """A stand-in learned adapter: answers with the centroid shift of the clouds it sees."""

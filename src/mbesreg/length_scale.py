@@ -121,16 +121,21 @@ def swath_statistics(xyz: np.ndarray, nav_z: np.ndarray | None = None) -> dict:
     """
     xyz = np.asarray(xyz, dtype=np.float64)
     ok = np.isfinite(xyz).all(axis=-1)
-    n = xyz.shape[0]
-    swath = np.full(n, np.nan)
+    n, beams = ok.shape
+    count = ok.sum(axis=1)
+    rows = np.arange(n)
+    first = np.argmax(ok, axis=1)
+    last = beams - 1 - np.argmax(ok[:, ::-1], axis=1)
+    d = xyz[rows, last, :2] - xyz[rows, first, :2]
+    swath = np.where(count >= 2, np.hypot(d[:, 0], d[:, 1]), np.nan)
     alt = np.full(n, np.nan)
-    for i in range(n):
-        idx = np.flatnonzero(ok[i])
-        if idx.size >= 2:
-            a, b = xyz[i, idx[0], :2], xyz[i, idx[-1], :2]
-            swath[i] = float(np.hypot(*(b - a)))
-        if idx.size and nav_z is not None and np.isfinite(nav_z[i]):
-            alt[i] = float(nav_z[i] - np.median(xyz[i, idx, 2]))
+    if nav_z is not None:
+        nav = np.asarray(nav_z, dtype=np.float64)
+        has = (count > 0) & np.isfinite(nav)
+        z = np.sort(np.where(ok[has], xyz[has, :, 2], np.nan), axis=1)  # NaN sort last
+        c, r = count[has], np.arange(int(has.sum()))
+        median = 0.5 * (z[r, (c - 1) // 2] + z[r, c // 2])  # as np.median of the valid
+        alt[has] = nav[has] - median
     return {"swath_m": swath, "altitude_m": alt}
 
 
