@@ -185,6 +185,15 @@ def collect_method_metrics(method: str, entries: list[dict], out_path) -> pd.Dat
     return df
 
 
+def _in_model_units(fn, scale: float):
+    """A feature function that sees its points divided by ``scale``."""
+
+    def features(points):
+        return fn(np.asarray(points, dtype=np.float64) / scale)
+
+    return features
+
+
 def example_pair_figure(
     pairs_path,
     clouds_path,
@@ -197,12 +206,14 @@ def example_pair_figure(
     seed: int = 0,
     resolution_m: float = 2.0,
     threads: int = 1,
+    length_scale: float = 1.0,
 ) -> None:
     """The example-pair figure: each method's prediction, error map and feature t-SNE.
 
     ``methods`` maps a method to ``{adapter, params, predictions, model}``; feature-based
     methods get their descriptors from their adapter's ``features`` function (a learned
-    method's model is loaded on the CPU from ``model``).
+    method's model is loaded on the CPU from ``model``, and sees the clouds divided by
+    ``length_scale``, as in the benchmark).
     """
     from .figures import adapter_feature_function, write_example_pair_figure
     from .methods import adapter_info, get_adapter
@@ -218,6 +229,8 @@ def example_pair_figure(
         elif info.loads_model:
             model = get_adapter(spec["adapter"]).load_model(spec["params"], "cpu")
         fn = adapter_feature_function(spec["adapter"], spec["params"], model=model)
+        if fn is not None and info.learned and float(length_scale) != 1.0:
+            fn = _in_model_units(fn, float(length_scale))
         if fn is not None:
             feature_fns[m] = fn
     write_example_pair_figure(
@@ -246,6 +259,10 @@ def train_model(
     seed: int = 0,
     fcgf_checkpoint=None,
     threads: int = 1,
+    init_checkpoint=None,
+    init_sha256: str | None = None,
+    length_scale: float = 1.0,
+    max_minutes: float | None = None,
 ) -> dict:
     """Train a learned method; its outputs go next to ``checkpoint_path``.
 
@@ -255,8 +272,27 @@ def train_model(
     from the submaps (:class:`~mbesreg.learned.data.SubmapPairs`). The folder also receives
     ``config.json``, ``train_log.csv`` and ``train_log.png``; an interrupted run resumes from
     ``checkpoint.partial.pt`` there.
+
+    Fine-tuning: ``init_checkpoint`` (a checkpoint of the same method, e.g. the zoo's; with
+    ``init_sha256`` its digest must match) starts the training from its weights, and
+    ``max_minutes`` stops it at an epoch boundary within that budget
+    (:func:`mbesreg.learned.train.train`'s ``time_limit_s``). ``length_scale``: the survey's
+    ``protocol.length_scale``; every training and validation pair is divided by it
+    (:class:`~mbesreg.learned.data.ScaledPairs`), so the model learns at the size it
+    predicts at. Raises ValueError naming the file for a digest that does not match.
     """
+    from .learned.data import ScaledPairs, as_pair_set
     from .learned.train import train
+
+    if init_checkpoint is not None and init_sha256:
+        from .learned.checkpoint import sha256_file
+
+        digest = sha256_file(init_checkpoint)
+        if digest != init_sha256:
+            raise ValueError(
+                f"{init_checkpoint}: sha256 {digest}, the config's init_weights_sha256 is "
+                f"{init_sha256}"
+            )
 
     if isinstance(train_pairs, dict):
         from .learned.data import SubmapPairs
@@ -270,6 +306,9 @@ def train_model(
                 pair_config(train_pairs.get("pairs") or {}),
             )
         ]
+    if float(length_scale) != 1.0:
+        train_pairs = [ScaledPairs(as_pair_set(train_pairs), length_scale)]
+        val_pairs = [ScaledPairs(as_pair_set(val_pairs), length_scale)]
     out_dir = Path(checkpoint_path).parent
     summary = train(
         adapter,
@@ -279,8 +318,10 @@ def train_model(
         params,
         device=device,
         seed=seed,
+        init_checkpoint=init_checkpoint,
         fcgf_checkpoint=fcgf_checkpoint,
         threads=threads,
+        time_limit_s=None if max_minutes is None else 60.0 * float(max_minutes),
     )
     if Path(summary["checkpoint"]).resolve() != Path(checkpoint_path).resolve():
         raise RuntimeError(f"training wrote {summary['checkpoint']}, not {checkpoint_path}")

@@ -98,6 +98,7 @@ rule example_pair_figure:
         tsne_points=config["figures"]["tsne_points"],
         seed=config["figures"]["seed"],
         resolution_m=config["metrics"]["resolution_m"],
+        length_scale=length_scale(config),
     script:
         "../scripts/example_pair_figure.py"
 

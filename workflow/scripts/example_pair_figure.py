@@ -24,6 +24,7 @@ def main():
         seed=snakemake.params.seed,
         resolution_m=snakemake.params.resolution_m,
         threads=snakemake.threads,
+        length_scale=snakemake.params.length_scale,
     )
 
 
