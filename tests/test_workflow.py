@@ -389,6 +389,46 @@ def test_external_predictions_join_the_tables(tiny_run, tmp_path):
 
 
 @pytest.mark.slow
+def test_fine_tuned_method_joins_the_benchmark(tiny_run, tmp_path):
+    # a copy of the finished tiny run plus heightnet_ft: the tiny run's HeightNet trained on
+    # for one more epoch on the same survey's train split, within a 5-minute budget
+    work = tmp_path / "run"
+    shutil.copytree(tiny_run, work, symlinks=True)
+    res = work / "results" / "tiny-sim"
+    start = res / "models" / "heightnet" / "checkpoint.pt"
+    cfg = yaml.safe_load((work / "tiny.yaml").read_text())
+    cfg["methods"]["heightnet_ft"] = {
+        "adapter": "heightnet",
+        "train": {"profile": "tiny", "epochs": 1},
+        "init_weights": str(start),
+        "max_minutes": 5,
+    }
+    conf = work / "with-ft.yaml"
+    conf.write_text(yaml.safe_dump(cfg))
+    args = ("-s", SNAKEFILE, "-d", str(work), "--cores", "2", "--configfile", str(conf))
+    p = _snakemake(*args, "-n")
+    jobs = _job_counts(p.stdout)
+    assert jobs["train_model"] == 1 and jobs["metrics"] == 1
+    assert re.search(r"rule train_model:\n\s+input: [^\n]*" + re.escape(str(start)), p.stdout)
+    _snakemake(*args)
+    log = pd.read_csv(res / "models" / "heightnet_ft" / "train_log.csv")
+    assert log["epoch"].tolist() == [0, 1]  # epoch 0: the starting weights, validated
+    start_log = pd.read_csv(res / "models" / "heightnet" / "train_log.csv")
+    assert log["val_ir"][0] == start_log["val_ir"].iloc[-1]
+    prov = json.loads((res / "models" / "heightnet_ft" / "provenance.json").read_text())
+    assert prov["init_checkpoint"].startswith(f"{start}|sha256:")
+    summary = read_summary(res / "tables" / "summary.csv").set_index(["method", "overlap"])
+    assert (
+        summary.loc[("heightnet_ft", 1.0), "n_pairs"] == summary.loc[("heightnet", 1.0), "n_pairs"]
+    )
+    # another budget retrains it (a parameter of the training job), nothing else
+    cfg["methods"]["heightnet_ft"]["max_minutes"] = 4
+    conf.write_text(yaml.safe_dump(cfg))
+    jobs = _job_counts(_snakemake(*args, "-n").stdout)
+    assert jobs["train_model"] == 1 and jobs["metrics"] == 1
+
+
+@pytest.mark.slow
 def test_example_method_package_joins_the_benchmark(tiny_run, tmp_path):
     # the worked example as a user runs it: pip-install examples/grid-gicp (here into a
     # target folder on PYTHONPATH, so the test environment stays as it was), then add it

@@ -364,6 +364,7 @@ def check_config(config: dict) -> dict:
             raise ConfigError(f"config key methods.{name}.weights: {spec['weights']} not found")
         if spec.get("weights_sha256") and not spec.get("weights"):
             raise ConfigError(f"config key methods.{name}.weights_sha256: no weights given")
+        _check_fine_tuning(name, spec, info.learned)
         if spec.get("profile") and not spec.get("weights"):
             raise ConfigError(
                 f"config key methods.{name}.profile: only with weights (a trained method's "
@@ -409,6 +410,30 @@ def check_config(config: dict) -> dict:
     return config
 
 
+def _check_fine_tuning(name: str, spec: dict, learned: bool) -> None:
+    """``init_weights`` / ``max_minutes`` only on a learned method that is trained here (not
+    DGR, whose initial weights are its FCGF's), the file present, a digest only with it."""
+    for key in ("init_weights", "init_weights_sha256", "max_minutes"):
+        if spec.get(key) is None:
+            continue
+        if not learned or spec.get("weights"):
+            raise ConfigError(
+                f"config key methods.{name}.{key}: only for a learned method trained in the "
+                "workflow (no `weights`)"
+            )
+    init = spec.get("init_weights")
+    if init is not None:
+        if spec["adapter"] == "dgr":
+            raise ConfigError(
+                f"config key methods.{name}.init_weights: DGR starts from the FCGF of "
+                "features_from; fine-tune that FCGF instead"
+            )
+        if not Path(init).is_file():
+            raise ConfigError(f"config key methods.{name}.init_weights: {init} not found")
+    if spec.get("init_weights_sha256") and init is None:
+        raise ConfigError(f"config key methods.{name}.init_weights_sha256: no init_weights")
+
+
 def _check_ping_splits(config: dict) -> None:
     """Ping ranges non-empty, each at least one submap long, and those of different splits
     at least one submap's length apart (no submap of one split overlaps another's)."""
@@ -429,9 +454,10 @@ def _check_ping_splits(config: dict) -> None:
 
 
 def _check_scaled_stages(config: dict) -> None:
-    """At a length scale other than 1, a learned method runs with given weights and only as
-    a method of its own (the runner scales its clouds): a ``two_stage`` method may reuse a
-    learned coarse method's predictions but not run a learned stage inline."""
+    """At a length scale other than 1, a learned method runs only as a method of its own
+    (the runner scales its clouds, and the trainer its training pairs): a ``two_stage``
+    method may reuse a learned coarse method's predictions but not run a learned stage
+    inline."""
     if length_scale(config) == 1.0:
         return
     from .methods import two_stage
@@ -439,13 +465,6 @@ def _check_scaled_stages(config: dict) -> None:
     methods = config["methods"]
     for name, spec in methods.items():
         if spec["adapter"] != "two_stage":
-            if adapter_info(spec["adapter"]).learned and not spec.get("weights"):
-                raise ConfigError(
-                    f"config key methods.{name}.weights: at protocol.length_scale "
-                    f"{length_scale(config)} a learned method runs with given weights (the "
-                    "zoo's, trained at the paper's scale); training at another scale is not "
-                    "supported"
-                )
             continue
         params = {**two_stage.DEFAULTS, **(spec.get("params") or {})}
         reused = reused_coarse(config, name)

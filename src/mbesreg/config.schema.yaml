@@ -94,6 +94,24 @@ $defs:
         default: null
         pattern: "^[0-9a-f]{64}$"
         description: required sha256 of `weights`
+      init_weights:
+        type: [string, "null"]
+        default: null
+        description: >
+          a trained method's starting weights (a checkpoint of the same method, e.g. the
+          zoo's): fine-tuning on this survey's train split (not for dgr)
+      init_weights_sha256:
+        type: [string, "null"]
+        default: null
+        pattern: "^[0-9a-f]{64}$"
+        description: required sha256 of `init_weights`
+      max_minutes:
+        type: [number, "null"]
+        default: null
+        exclusiveMinimum: 0
+        description: >
+          a trained method's wall-time budget: training stops at the end of the first epoch
+          after which another as long would pass it (the best validated epoch is kept)
       profile:
         type: [string, "null"]
         default: null

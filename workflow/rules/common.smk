@@ -246,6 +246,8 @@ def train_inputs(wildcards):
     spec = config["methods"][wildcards.method]
     if spec["adapter"] == "dgr":
         inputs["fcgf"] = model_of(spec["features_from"])
+    if spec.get("init_weights"):  # fine-tuning: the starting checkpoint
+        inputs["init"] = spec["init_weights"]
     return inputs
 
 
@@ -255,7 +257,13 @@ def train_spec(wildcards):
     if data["augment"] == "fresh":
         data["levels"] = [float(r) for r in PAIR_LEVELS.get("train", [])]
         data["pairs"] = json.loads(PAIR_PARAMS)
-    return canonical({"adapter": spec["adapter"], "train": spec["train"], "data": data})
+    out = {"adapter": spec["adapter"], "train": spec["train"], "data": data}
+    for key in ("init_weights_sha256", "max_minutes"):
+        if spec.get(key) is not None:
+            out[key] = spec[key]
+    if length_scale(config) != 1.0:  # the training pairs are divided by it
+        out["length_scale"] = length_scale(config)
+    return canonical(out)
 
 
 def weights_of(wildcards):

@@ -29,6 +29,10 @@ def main():
         seed=snakemake.params.seed,
         fcgf_checkpoint=i.get("fcgf"),
         threads=snakemake.threads,
+        init_checkpoint=i.get("init"),
+        init_sha256=spec.get("init_weights_sha256"),
+        length_scale=spec.get("length_scale", 1.0),
+        max_minutes=spec.get("max_minutes"),
     )
 
 

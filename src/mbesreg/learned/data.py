@@ -33,6 +33,7 @@ __all__ = [
     "ArrayPairs",
     "Pair",
     "PairSet",
+    "ScaledPairs",
     "SubmapPairs",
     "Voxels",
     "ZarrPairs",
@@ -199,6 +200,41 @@ class SubmapPairs:
     def describe(self) -> str:
         levels = ",".join(f"{r:.1f}" for r in self.overlaps)
         return f"{self.submaps_dir}|{self.split}|levels {levels}|fresh draw per epoch"
+
+
+class ScaledPairs:
+    """A pair source seen at the model's size: every cloud divided by ``length_scale`` and
+    the translation of ``T_ref_src_gt`` with it (rotations unchanged), so a survey at
+    ``protocol.length_scale`` s trains a model at the size of the paper's pairs, as the
+    runner shows that model the survey's clouds at prediction time."""
+
+    def __init__(self, source, length_scale: float):
+        scale = float(length_scale)
+        if not scale > 0:
+            raise ValueError(f"length_scale must be > 0, got {length_scale}")
+        self.source = source
+        self.length_scale = scale
+
+    def __len__(self) -> int:
+        return len(self.source)
+
+    def __getitem__(self, j: int) -> Pair:
+        pair = self.source[j]
+        T = np.array(pair.T_ref_src_gt, dtype=np.float64, copy=True)
+        T[:3, 3] /= self.length_scale
+        return Pair(
+            pair.pair_id,
+            pair.points_src / self.length_scale,
+            pair.points_ref / self.length_scale,
+            T,
+        )
+
+    def describe(self) -> str:
+        return f"{self.source.describe()}|length scale {self.length_scale:g}"
+
+    def set_epoch(self, epoch: int) -> None:
+        if hasattr(self.source, "set_epoch"):
+            self.source.set_epoch(epoch)
 
 
 class PairSet:

@@ -10,7 +10,8 @@
   inlier ratio of the mutual-NN feature matches at 2 m), for DGR also ``val_succ_rate``,
   ``val_inlier_precision`` (fraction of correct matches among those with sigmoid > 0.5) and
   ``val_putative_inlier_ratio`` (fraction of correct k=1 matches), then ``lr`` (after the
-  epoch) and ``seconds`` (wall time of the epoch);
+  epoch) and ``seconds`` (wall time of the epoch); when fine-tuning, a first row, epoch 0,
+  validates the initial weights;
 * ``train_log.png``: loss and validation curves (Agg, no timestamp metadata);
 * ``provenance.json``: :func:`write_provenance` (configuration, commit, seed, data, wall
   time, the checkpoint's sha256, the training log), written last.
@@ -173,10 +174,15 @@ def train(
         progress: show a tqdm progress bar.
         threads: ``torch.set_num_threads`` for the run (restored afterwards); ``None`` keeps
             the current setting. Results are bit-identical only for the same thread count.
-        time_limit_s: stop after the first epoch that ends past this wall time (seconds;
-            the final checkpoint then holds the best of the epochs run). For learning-curve
-            measurements: where an epoch ends depends on the machine, so the result is no
-            longer a pure function of the configuration. ``None``: all epochs.
+        time_limit_s: a wall-time budget (seconds): training stops at the end of the first
+            epoch after which another as long as it would end past the budget (the first
+            epoch always runs; the final checkpoint holds the best of the epochs run). Where
+            an epoch ends depends on the machine, so the result is no longer a pure function
+            of the configuration. ``None``: all epochs.
+
+    With initial weights (``init_checkpoint``, not DGR's frozen FCGF) they are validated
+    first, as epoch 0 of the log, and stay the selected model unless an epoch beats them on
+    the validation pairs: fine-tuning never returns a model worse there than its start.
 
     Returns a summary dict (``checkpoint`` path, ``best_epoch``, ``seconds``, ``log``, ...).
     """
@@ -222,6 +228,7 @@ def train(
         try:
             trainer = cls(train_set, val_set, out_dir, p, dev, seed, progress)
             trainer.time_limit_s = time_limit_s
+            trainer.validate_initial = init_checkpoint is not None and method != "dgr"
             trainer.build(init_model)
             summary = trainer.run(config)
             threads_used = torch.get_num_threads()
@@ -267,9 +274,10 @@ def write_provenance(out_dir: Path, info: dict, summary: dict, threads: int) -> 
     """``provenance.json`` next to the checkpoint: what was trained, on what, how long.
 
     Holds the training configuration (method, resolved parameters, seed, the training and
-    validation data, the initial FCGF), the source commit, torch / mbesreg versions, the
-    device and thread count, the wall time of this call and the summed epoch times (s; they
-    differ for a resumed run), the selected epoch, the checkpoint's sha256
+    validation data, the initial weights: a fine-tuned start or DGR's FCGF), the source
+    commit, torch / mbesreg versions, the device and thread count, the wall time of this call
+    and the summed epoch times (s; they differ for a resumed run), the selected epoch, the
+    checkpoint's sha256
     and the per-epoch training log.
     """
     ckpt = Path(summary["checkpoint"])

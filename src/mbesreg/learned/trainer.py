@@ -86,6 +86,9 @@ class Trainer:
 
     def __init__(self, train_pairs, val_pairs, out_dir, params, device, seed, progress):
         self.time_limit_s: float | None = None
+        #: validate the initial weights as "epoch 0", a candidate of the model selection
+        #: (fine-tuning: the result is never worse on the validation pairs than its start)
+        self.validate_initial = False
         self.train_pairs = train_pairs
         self.val_pairs = val_pairs
         self.out_dir = Path(out_dir)
@@ -259,6 +262,17 @@ class Trainer:
             disable=not self.progress,
             leave=False,
         )
+        if self.validate_initial and self.start_epoch == 1 and not self.rows:
+            t0 = time.perf_counter()
+            self.model.eval()
+            metrics = self.validate()
+            self.rows.append(
+                {"epoch": 0, "train_loss": float("nan"), **metrics,
+                 "lr": float(self.optimizer.param_groups[0]["lr"]),
+                 "seconds": round(time.perf_counter() - t0, 3)}
+            )  # fmt: skip
+            key = list(self.selection_key(metrics)) if self.val_indices() else [0.0]
+            self.best = {"epoch": 0, "key": key, "state": self.model_state()}
         for epoch in bar:
             t0 = time.perf_counter()
             self.model.train()
@@ -287,8 +301,9 @@ class Trainer:
             self.write_log()
             bar.set_postfix(loss=row["train_loss"], fmr=row["val_fmr"])
             _on_epoch_saved(epoch)
-            if self.time_limit_s is not None and time.perf_counter() - t_all > self.time_limit_s:
-                epochs = epoch
+            now = time.perf_counter()
+            if self.time_limit_s is not None and (now - t_all) + (now - t0) > self.time_limit_s:
+                epochs = epoch  # another epoch as long as this one would end past the limit
                 break
         # All epochs done: the final checkpoint holds the selected weights.
         last_state = self.model_state()
