@@ -135,3 +135,20 @@ methods:
   dgr_gicp: {adapter: two_stage, params: {coarse: dgr, fine: gicp_small}}
   predator_4dof_gicp: {adapter: two_stage, params: {coarse: predator_4dof, fine: gicp_small}}
   bathynn_4dof_gicp: {adapter: two_stage, params: {coarse: bathynn_4dof, fine: gicp_small}}
+  # Fine-tuned on this line: the zoo's models trained on for at most 15 minutes each on the
+  # train block's pairs (drawn afresh every epoch, divided by the length scale), the model
+  # chosen on the val block's (the zoo's own weights stay where no epoch beats them there).
+  # Learning rates a third (HeightNet) and a tenth (FCGF's OneCycle peak) of the zoo's.
+  heightnet_ft:
+    adapter: heightnet
+    train: {profile: cpu, epochs: 30, lr: 0.0003}
+    init_weights: models/heightnet-cpu.pt
+    init_weights_sha256: 5b72b6763443c73e90c8ddbdf744f080c4eef65fd0bcb4ed804672bcec19cf65
+    max_minutes: 15
+  fcgf_4dof_ft:
+    adapter: fcgf
+    params: {ransac_method: 4dof}
+    train: {profile: cpu, epochs: 30, lr: 0.001}
+    init_weights: models/fcgf-cpu.pt
+    init_weights_sha256: 62841851837a32c347649dba90fab8cdbb35bd0781823247004e78337a023e5b
+    max_minutes: 15

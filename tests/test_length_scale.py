@@ -108,14 +108,14 @@ def test_scale_one_changes_nothing():
     assert apply_length_scale(copy.deepcopy(plain)) == plain
 
 
-def test_learned_methods_at_another_scale_need_weights_and_their_own_jobs():
+def test_learned_methods_at_another_scale_train_and_run_in_their_own_jobs():
     raw = _raw()
     raw["protocol"] = {"length_scale": 0.1}
     raw["methods"]["fcgf"].pop("weights")
     raw["methods"]["fcgf"].pop("weights_sha256", None)
     raw["methods"]["fcgf"].pop("profile", None)
-    with pytest.raises(ConfigError, match=r"methods\.fcgf\.weights: at protocol\.length_scale"):
-        _resolved(raw)
+    raw["methods"]["fcgf"]["train"] = {"profile": "tiny"}
+    assert _resolved(raw)["methods"]["fcgf"]["train"] == {"profile": "tiny"}  # trained here
     raw = _raw()
     raw["protocol"] = {"length_scale": 0.1}
     raw["methods"]["hn_gicp"] = {"adapter": "two_stage",
@@ -190,7 +190,13 @@ def test_real_r2sonic_config_resolves_to_its_hand_scaled_numbers():
 
 def test_real_r2sonic_config_runs_every_default_method_on_its_test_block():
     default, r2 = _raw(DEFAULT), _raw(R2SONIC)
-    assert list(r2["methods"]) == list(default["methods"])
+    assert list(r2["methods"])[: len(default["methods"])] == list(default["methods"])
+    # and two fine-tuned from the zoo on the line's train block
+    for name, zoo in (("heightnet_ft", "heightnet"), ("fcgf_4dof_ft", "fcgf_4dof")):
+        ft, base = r2["methods"][name], default["methods"][zoo]
+        assert ft["init_weights"] == base["weights"] and "weights" not in ft
+        assert ft["init_weights_sha256"] == base["weights_sha256"]
+        assert ft["max_minutes"] == 15 and ft.get("params") == base.get("params")
     classical = {"null", "gt", "icp_p2p", "icp_p2plane", "gicp", "gicp_small", "fpfh", "fpfh_4dof"}
     for name, spec in default["methods"].items():
         if name not in classical:  # learned and two-stage: the default's, zoo weights included
