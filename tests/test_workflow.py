@@ -389,6 +389,26 @@ def test_external_predictions_join_the_tables(tiny_run, tmp_path):
 
 
 @pytest.mark.slow
+def test_the_trained_methods_do_not_decide_the_submaps(tiny_run, tmp_path):
+    # without its trained methods the tiny benchmark needs no train or val pairs; the
+    # submaps (all of the cube's, whatever the pairs need) stay, and so does every result
+    # of the methods that remain
+    work = tmp_path / "run"
+    shutil.copytree(tiny_run, work, symlinks=True)
+    cfg = yaml.safe_load((work / "tiny.yaml").read_text())
+    trained = [m for m, spec in cfg["methods"].items() if "train" in spec]
+    cfg["methods"] = {m: s for m, s in cfg["methods"].items()
+                      if m not in trained and m != "fcgf_gicp"}  # fmt: skip
+    conf = work / "untrained.yaml"
+    conf.write_text(yaml.safe_dump(cfg))
+    p = _snakemake("-s", SNAKEFILE, "-d", str(work), "--cores", "2", "--configfile", str(conf),
+                   "-n")  # fmt: skip
+    jobs = _job_counts(p.stdout)
+    assert trained and "submaps" not in jobs and "pairs" not in jobs, jobs
+    assert "predict_shard" not in jobs and "metrics" not in jobs, jobs
+
+
+@pytest.mark.slow
 def test_fine_tuned_method_joins_the_benchmark(tiny_run, tmp_path):
     # a copy of the finished tiny run plus heightnet_ft: the tiny run's HeightNet trained on
     # for one more epoch on the same survey's train split, within a 5-minute budget

@@ -12,7 +12,9 @@ checkpoint submaps:
         "../../envs/mbesreg.yaml"
     params:
         submaps=canonical(config["submaps"]),
-        splits=sorted(PAIR_LEVELS),
+        # the released patches are read per split; a cube's submaps are all built at once
+        # (so adding a trained method, which needs train and val pairs, reruns nothing here)
+        splits=sorted(PAIR_LEVELS) if DOTSON else None,
         terrain=terrain_label(config["survey"]) if DOTSON else None,
     script:
         "../scripts/build_submaps.py"
