@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import subprocess
 import sys
 from collections import Counter
@@ -307,3 +308,27 @@ def test_standard_config_is_valid_where_the_bag_is():
     assert cfg["survey"]["name"] == "standard-sim"
     with pytest.raises(ConfigError, match=r"standard\.yaml: .*bag_path: .*nowhere\.bag: no such"):
         load_config(STANDARD, overrides={"simulator": {"bag_path": "nowhere.bag"}})
+
+
+def test_bag_fine_tuning_config_tests_on_the_standard_bag_line():
+    # its test line is the standard benchmark's test-bag line; its train and val lines lie
+    # elsewhere in the BAG, at least a swath apart; the fine-tuned methods start from the
+    # zoo's weights of the methods they stand beside
+    raw = _raw(ROOT / "config" / "bag-ft.yaml")
+    blocks = raw["simulator"]["blocks"]
+    assert blocks["test-bag"] == _raw(STANDARD)["simulator"]["blocks"]["test-bag"]
+    ys = sorted(b["origin_m"][1] for b in blocks.values())
+    assert all(b - a > 2 * 156.0 for a, b in itertools.pairwise(ys))
+    methods = raw["methods"]
+    for ft, zoo in (("heightnet_ft", "heightnet"), ("fcgf_4dof_ft", "fcgf_4dof")):
+        assert methods[ft]["init_weights"] == methods[zoo]["weights"]
+        assert methods[ft]["init_weights_sha256"] == methods[zoo]["weights_sha256"]
+        assert methods[ft].get("params") == methods[zoo].get("params")
+        assert methods[ft]["max_minutes"] == 15
+    bag = REAL_MBES / "NAVO_JD211_2m_UTM.bag"
+    if not bag.is_file():
+        pytest.skip(f"real MBES file not found: {bag} (set MBESREG_REAL_MBES)")
+    cfg = load_config(
+        ROOT / "config" / "bag-ft.yaml", overrides={"simulator": {"bag_path": str(bag)}}
+    )
+    assert cfg["survey"]["name"] == "bag-ft-sim"
