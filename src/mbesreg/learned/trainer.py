@@ -265,14 +265,7 @@ class Trainer:
         if self.validate_initial and self.start_epoch == 1 and not self.rows:
             t0 = time.perf_counter()
             self.model.eval()
-            metrics = self.validate()
-            self.rows.append(
-                {"epoch": 0, "train_loss": float("nan"), **metrics,
-                 "lr": float(self.optimizer.param_groups[0]["lr"]),
-                 "seconds": round(time.perf_counter() - t0, 3)}
-            )  # fmt: skip
-            key = list(self.selection_key(metrics)) if self.val_indices() else [0.0]
-            self.best = {"epoch": 0, "key": key, "state": self.model_state()}
+            self._record_epoch(0, [], self.validate(), t0)
         for epoch in bar:
             t0 = time.perf_counter()
             self.model.train()
@@ -284,19 +277,7 @@ class Trainer:
                 if loss is not None:
                     losses.append(loss)
             self.end_epoch()
-            metrics = self.validate()
-            row = {
-                "epoch": epoch,
-                "train_loss": float(np.mean(losses)) if losses else float("nan"),
-                **metrics,
-                "lr": float(self.optimizer.param_groups[0]["lr"]),
-                "seconds": round(time.perf_counter() - t0, 3),
-            }
-            self.rows.append(row)
-            # without validation pairs the last epoch is kept
-            key = list(self.selection_key(metrics)) if self.val_indices() else [float(epoch)]
-            if self.best["key"] is None or key > self.best["key"]:
-                self.best = {"epoch": epoch, "key": key, "state": self.model_state()}
+            row = self._record_epoch(epoch, losses, self.validate(), t0)
             self.save_partial(epoch, config)
             self.write_log()
             bar.set_postfix(loss=row["train_loss"], fmr=row["val_fmr"])
@@ -332,6 +313,23 @@ class Trainer:
             "seconds": round(time.perf_counter() - t_all, 3),
             "log": self.rows,
         }
+
+    def _record_epoch(self, epoch: int, losses: list, metrics: dict, t0: float) -> dict:
+        """Log an epoch's row (its mean loss, validation metrics, learning rate and seconds
+        since ``t0``) and keep its weights if they are the best so far; returns the row."""
+        row = {
+            "epoch": epoch,
+            "train_loss": float(np.mean(losses)) if losses else float("nan"),
+            **metrics,
+            "lr": float(self.optimizer.param_groups[0]["lr"]),
+            "seconds": round(time.perf_counter() - t0, 3),
+        }
+        self.rows.append(row)
+        # without validation pairs the last epoch is kept
+        key = list(self.selection_key(metrics)) if self.val_indices() else [float(epoch)]
+        if self.best["key"] is None or key > self.best["key"]:
+            self.best = {"epoch": epoch, "key": key, "state": self.model_state()}
+        return row
 
     def optimizer_step(self, loss: torch.Tensor) -> None:
         """Zero the gradients, backpropagate ``loss``, step the optimiser, mark ``stepped``."""
