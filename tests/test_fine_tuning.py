@@ -97,10 +97,14 @@ def test_fine_tuning_starts_from_the_weights_and_keeps_them_unless_beaten(tmp_pa
                          init_checkpoint=init)  # fmt: skip
     last = load_checkpoint(moving["checkpoint"])["last_model_state"]
     assert not _same(last, load_checkpoint(init)["model_state"])
-    with pytest.raises(ValueError, match=r"start/checkpoint\.pt: sha256 [0-9a-f]{64}, the "):
+    with pytest.raises(
+        ValueError,
+        match=r"sha256 mismatch for weights file \S*start/checkpoint"
+        r"\.pt: expected 0{64}, got [0-9a-f]{64}",
+    ):
         train_model("heightnet", train_pairs, val, tmp_path / "bad" / "checkpoint.pt", TINY,
                     device="cpu", init_checkpoint=init, init_sha256="0" * 64)  # fmt: skip
-    assert not (tmp_path / "bad" / "checkpoint.pt").exists()
+    assert not (tmp_path / "bad").exists()  # refused before anything was written
 
 
 def test_time_budget_stops_before_an_epoch_that_would_not_fit(tmp_path, monkeypatch):

@@ -279,20 +279,11 @@ def train_model(
     (:func:`mbesreg.learned.train.train`'s ``time_limit_s``). ``length_scale``: the survey's
     ``protocol.length_scale``; every training and validation pair is divided by it
     (:class:`~mbesreg.learned.data.ScaledPairs`), so the model learns at the size it
-    predicts at. Raises ValueError naming the file for a digest that does not match.
+    predicts at. Raises :class:`~mbesreg.learned.checkpoint.ChecksumError` (a ValueError)
+    naming the file for a digest that does not match.
     """
     from .learned.data import ScaledPairs, as_pair_set
     from .learned.train import train
-
-    if init_checkpoint is not None and init_sha256:
-        from .learned.checkpoint import sha256_file
-
-        digest = sha256_file(init_checkpoint)
-        if digest != init_sha256:
-            raise ValueError(
-                f"{init_checkpoint}: sha256 {digest}, the config's init_weights_sha256 is "
-                f"{init_sha256}"
-            )
 
     if isinstance(train_pairs, dict):
         from .learned.data import SubmapPairs
@@ -319,6 +310,7 @@ def train_model(
         device=device,
         seed=seed,
         init_checkpoint=init_checkpoint,
+        init_sha256=init_sha256 or None,
         fcgf_checkpoint=fcgf_checkpoint,
         threads=threads,
         time_limit_s=None if max_minutes is None else 60.0 * float(max_minutes),

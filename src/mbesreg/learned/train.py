@@ -130,14 +130,15 @@ def _describe(pairs: PairSet) -> list[str]:
     return [str(d) for d in pairs.describe()]
 
 
-def _initial_model(checkpoint):
-    """``(model, description)`` of the initial weights (a path or a module), or Nones."""
+def _initial_model(checkpoint, sha256: str | None = None):
+    """``(model, description)`` of the initial weights (a path, its digest checked against
+    ``sha256`` when given, or a module), or Nones."""
     if checkpoint is None:
         return None, None
     if isinstance(checkpoint, torch.nn.Module):
         return checkpoint, "<in-memory model>"
     path = Path(checkpoint)
-    return load_model(path, "cpu"), f"{path}|sha256:{sha256_file(path)}"
+    return load_model(path, "cpu", sha256=sha256), f"{path}|sha256:{sha256_file(path)}"
 
 
 def train(
@@ -150,6 +151,7 @@ def train(
     device: str | torch.device = "auto",
     seed: int = 0,
     init_checkpoint=None,
+    init_sha256: str | None = None,
     fcgf_checkpoint=None,
     progress: bool = True,
     threads: int | None = None,
@@ -170,6 +172,9 @@ def train(
         seed: fixes initialisation and all sampling.
         init_checkpoint: initial weights (checkpoint path or model): fine-tuning for most
             recipes (the paper fine-tuned FCGF from KITTI); DGR's frozen FCGF (required).
+        init_sha256: the initial weights' expected sha256; a mismatch raises
+            :class:`~mbesreg.learned.checkpoint.ChecksumError` naming the file, before
+            anything is written.
         fcgf_checkpoint: the same as ``init_checkpoint`` (the name DGR's callers use).
         progress: show a tqdm progress bar.
         threads: ``torch.set_num_threads`` for the run (restored afterwards); ``None`` keeps
@@ -195,11 +200,11 @@ def train(
     val_set = as_pair_set(val_pairs)
     if len(train_set) == 0:
         raise ValueError("no training pairs")
+    init_model, init_desc = _initial_model(
+        init_checkpoint if init_checkpoint is not None else fcgf_checkpoint, init_sha256
+    )
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    init_model, init_desc = _initial_model(
-        init_checkpoint if init_checkpoint is not None else fcgf_checkpoint
-    )
     p = cls.prepare_params(p, init_model)
     config = {
         "method": method,
@@ -277,8 +282,7 @@ def write_provenance(out_dir: Path, info: dict, summary: dict, threads: int) -> 
     validation data, the initial weights: a fine-tuned start or DGR's FCGF), the source
     commit, torch / mbesreg versions, the device and thread count, the wall time of this call
     and the summed epoch times (s; they differ for a resumed run), the selected epoch, the
-    checkpoint's sha256
-    and the per-epoch training log.
+    checkpoint's sha256 and the per-epoch training log.
     """
     ckpt = Path(summary["checkpoint"])
     prov = {
