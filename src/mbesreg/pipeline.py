@@ -188,8 +188,10 @@ def collect_method_metrics(method: str, entries: list[dict], out_path) -> pd.Dat
 def _in_model_units(fn, scale: float):
     """A feature function that sees its points divided by ``scale``."""
 
+    from .length_scale import to_model_units
+
     def features(points):
-        return fn(np.asarray(points, dtype=np.float64) / scale)
+        return fn(to_model_units(np.asarray(points, dtype=np.float64), scale))
 
     return features
 

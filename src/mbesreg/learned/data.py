@@ -219,14 +219,13 @@ class ScaledPairs:
         return len(self.source)
 
     def __getitem__(self, j: int) -> Pair:
-        pair = self.source[j]
+        from mbesreg.length_scale import to_model_units
+
+        pair, s = self.source[j], self.length_scale
         T = np.array(pair.T_ref_src_gt, dtype=np.float64, copy=True)
-        T[:3, 3] /= self.length_scale
+        T[:3, 3] = to_model_units(T[:3, 3], s)
         return Pair(
-            pair.pair_id,
-            pair.points_src / self.length_scale,
-            pair.points_ref / self.length_scale,
-            T,
+            pair.pair_id, to_model_units(pair.points_src, s), to_model_units(pair.points_ref, s), T
         )
 
     def describe(self) -> str:
